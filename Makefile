@@ -1,0 +1,36 @@
+# Two entry points a newcomer needs: `make demo` (the main comparison study) and
+# `make test` (the default test suite). Both create the virtual environment first.
+PY ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-all lint bench reproduce clean-venv
+
+$(STAMP): pyproject.toml
+	test -x $(VPY) || $(PY) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --upgrade pip
+	# CPU build of torch from this machine's disk; must precede the rest (see README).
+	$(VPY) -m pip install --quiet torch==2.13.0
+	$(VPY) -m pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VPY) -m studies.compare
+
+test: $(STAMP)
+	$(VPY) -m pytest -q
+
+test-all: $(STAMP)
+	$(VPY) -m pytest -q -m ''
+
+lint: $(STAMP)
+	$(VPY) -m ruff check .
+
+bench: $(STAMP)
+	$(VPY) -m studies.bench_env
+	$(VPY) -m studies.bench_controllers
+	$(VPY) -m studies.bench_restricted
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""Gymnasium environments of safenav (registered in :mod:`safenav`)."""

@@ -1,0 +1,239 @@
+"""Planar navigation among circular obstacles: ``Nav2D`` (unicycle) and ``AUV2D``.
+
+Observation (all in [-1, 1], float32): ``n_beams`` ranges divided by the sensor's
+maximum range; goal distance divided by the workspace diagonal; sine and cosine of the
+goal bearing in the body frame; then velocity features — for the unicycle the previous
+normalised action, for the AUV surge, sway and yaw rate divided by their scales.
+
+Action: a normalised Box ``[-1, 1]^2`` mapped affinely onto the model's input bounds
+(finite out-of-range actions are clipped; NaN or inf raise ``ValueError``).
+
+Constants (SI units):
+
+``Nav2D-v0``
+  10 m x 10 m walled workspace, 4-8 obstacles of radius 0.3-0.8 m, start and goal at
+  least 5 m apart; robot radius 0.15 m, safety margin 0.1 m, goal tolerance 0.3 m;
+  unicycle with speed in [-0.25, 1.0] m/s and yaw rate in [-2, 2] rad/s, dt = 0.1 s;
+  16-beam 360-degree range finder, 3 m range, noise-free; 300 steps.
+
+``AUV2D-v0`` (the CAC paper's HoloOcean task in 2-D)
+  20 m x 20 m walled basin, 6-10 obstacles of radius 0.5-1.5 m, random start and goal at
+  least 10 m apart; vehicle disc radius 0.4 m (a 1.6 m torpedo seen from above is
+  treated as its turning disc), safety margin 0.2 m, goal tolerance 0.6 m;
+  :class:`~safenav.models.AUV3DOF` with default parameters, dt = 0.1 s; 9-beam forward
+  sonar over 180 degrees, 8 m range, Gaussian noise 0.05 m; a constant ocean current
+  per episode with speed uniform in [0, 0.2] m/s and uniform direction; 600 steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from safenav.barriers import DistanceCLF, NavBarrier, nav_clearance
+from safenav.envs.base import BatchSim, EnvConfig, SafeEnv
+from safenav.models import AUV3DOF, ControlAffineModel, Unicycle
+from safenav.scene import Scene, SceneConfig, generate_scene
+from safenav.sensors import RangeFinder
+
+__all__ = ["AUV2DEnv", "Nav2DEnv", "NavEnvConfig", "NavSim"]
+
+
+@dataclass(frozen=True)
+class NavEnvConfig(EnvConfig):
+    """Configuration of a navigation task (see the module docstring for the defaults)."""
+
+    robot: str = "unicycle"
+    """Dynamics: 'unicycle' or 'auv'."""
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    """Scene generator settings."""
+    sensor: RangeFinder = field(default_factory=lambda: RangeFinder(16, 2 * np.pi, 3.0, 0.0))
+    """Range finder."""
+    dt: float = 0.1
+    """Simulation step, s."""
+    current_max: float = 0.0
+    """AUV only: maximum ocean-current speed, m/s (uniform in [0, current_max])."""
+    auv_speed_scale: tuple[float, float, float] = (1.6, 0.5, 0.6)
+    """AUV only: (u, v, r) scales that normalise the velocity observation."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.robot not in ("unicycle", "auv"):
+            raise ValueError(f"robot must be 'unicycle' or 'auv', got {self.robot!r}")
+        if not self.dt > 0:
+            raise ValueError(f"dt must be > 0, got {self.dt}")
+        if not self.current_max >= 0:
+            raise ValueError(f"current_max must be >= 0, got {self.current_max}")
+        if self.robot == "unicycle" and self.current_max > 0:
+            raise ValueError("current_max applies to robot='auv' only; set it to 0")
+
+
+class NavSim(BatchSim):
+    """Batched navigation: padded obstacle arrays, vectorised dynamics and sensing."""
+
+    def __init__(self, config: NavEnvConfig, n: int) -> None:
+        super().__init__(config, n)
+        sc = config.scene
+        if config.robot == "unicycle":
+            self.base_model: ControlAffineModel = Unicycle(dt=config.dt)
+        else:
+            self.base_model = AUV3DOF(dt=config.dt)
+        self.model = self.base_model
+        m, sd = self.base_model.control_dim, self.base_model.state_dim
+        self.max_obstacles = sc.n_obstacles[1]
+        self.circles = np.zeros((n, self.max_obstacles, 3))
+        self.mask = np.zeros((n, self.max_obstacles), dtype=bool)
+        self.bounds = np.tile(np.asarray(sc.bounds, dtype=float), (n, 1))
+        self.goals = np.zeros((n, 2))
+        self.states = np.zeros((n, sd))
+        self.last_action = np.zeros((n, m))
+        self.currents = np.zeros((n, 2))
+        self.h = np.zeros(n)
+        self.l = np.zeros(n)
+        self.clearance = np.zeros(n)
+        self.scenes: list[Scene | None] = [None] * n
+        self._published: dict[tuple[str, int], object] = {}
+        xmin, xmax, ymin, ymax = sc.bounds
+        self.diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
+        self.n_vel = m if config.robot == "unicycle" else 3
+        dim = config.sensor.n_beams + 3 + self.n_vel
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (dim,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (m,), dtype=np.float32)
+        self._ctrl_mid = 0.5 * (self.base_model.u_high + self.base_model.u_low)
+        self._ctrl_half = 0.5 * (self.base_model.u_high - self.base_model.u_low)
+
+    # -- mapping between normalised actions and physical controls ----------------------
+    def action_to_control(self, a: np.ndarray) -> np.ndarray:
+        return self._ctrl_mid + self._ctrl_half * np.clip(a, -1.0, 1.0)
+
+    def control_to_action(self, u: np.ndarray) -> np.ndarray:
+        return np.clip((u - self._ctrl_mid) / self._ctrl_half, -1.0, 1.0)
+
+    # -- episodes ---------------------------------------------------------------------
+    def start_rows(self, rows, rngs) -> None:
+        cfg: NavEnvConfig = self.config
+        self._published.clear()
+        for i, rng in zip(rows, rngs, strict=True):
+            scene = generate_scene(cfg.scene, rng)
+            self.scenes[i] = scene
+            k = len(scene.obstacles)
+            self.circles[i] = 0.0
+            self.circles[i, :k] = scene.obstacles
+            self.mask[i] = False
+            self.mask[i, :k] = True
+            self.goals[i] = scene.goal
+            self.states[i] = 0.0
+            self.states[i, :3] = scene.start
+            self.last_action[i] = 0.0
+            if cfg.current_max > 0:
+                speed = rng.uniform(0.0, cfg.current_max)
+                angle = rng.uniform(-np.pi, np.pi)
+                self.currents[i] = speed * np.array([np.cos(angle), np.sin(angle)])
+        if cfg.current_max > 0:
+            self.model = self.base_model.with_params(current=self.currents.copy())
+        self._update_geometry(rows)
+
+    def _update_geometry(self, rows=None) -> None:
+        sel = slice(None) if rows is None else rows
+        sc = self.config.scene
+        pos = self.states[sel, :2]
+        clear = nav_clearance(pos, self.circles[sel], self.bounds[sel], sc.robot_radius,
+                              self.mask[sel])
+        self.clearance[sel] = clear.min(axis=-1)
+        self.h[sel] = self.clearance[sel] - sc.safety_margin
+        self.l[sel] = np.hypot(*(pos - self.goals[sel]).T)
+
+    def apply(self, actions: np.ndarray) -> None:
+        self.states = self.model.step(self.states, self.action_to_control(actions))
+        self.last_action = actions
+        self._update_geometry()
+
+    def goal_reached(self) -> np.ndarray:
+        return self.l <= self.config.scene.goal_tolerance
+
+    def observe(self, rng, rows=None) -> np.ndarray:
+        cfg: NavEnvConfig = self.config
+        sel = slice(None) if rows is None else rows
+        st = self.states[sel]
+        ranges = cfg.sensor.scan(st[:, :3], self.circles[sel], self.bounds[sel],
+                                 mask=self.mask[sel], rng=rng)
+        delta = self.goals[sel] - st[:, :2]
+        bearing = np.arctan2(delta[:, 1], delta[:, 0]) - st[:, 2]
+        if cfg.robot == "unicycle":
+            vel = self.last_action[sel]
+        else:
+            vel = st[:, 3:6] / np.asarray(cfg.auv_speed_scale)
+        obs = np.concatenate(
+            [ranges / cfg.sensor.max_range, (self.l[sel] / self.diagonal)[:, None],
+             np.sin(bearing)[:, None], np.cos(bearing)[:, None], vel], axis=1)
+        return np.clip(obs, -1.0, 1.0).astype(np.float32)
+
+    # -- what a single environment publishes -----------------------------------------
+    def _publish(self, kind: str, i: int, build):
+        """The episode's model/barrier/CLF, built once per episode and row."""
+        key = (kind, int(i))
+        if key not in self._published:
+            self._published[key] = build()
+        return self._published[key]
+
+    def episode_model(self, i: int) -> ControlAffineModel:
+        if self.config.current_max > 0:
+            return self._publish("model", i, lambda: self.base_model.with_params(
+                current=tuple(self.currents[i])))
+        return self.base_model
+
+    def episode_scene(self, i: int) -> Scene:
+        return self.scenes[i]
+
+    def episode_barrier(self, i: int) -> NavBarrier:
+        s = self.scenes[i]
+        return self._publish("barrier", i, lambda: NavBarrier(
+            s.obstacles, s.bounds, s.robot_radius, s.safety_margin, self.base_model.state_dim))
+
+    def episode_clf(self, i: int) -> DistanceCLF:
+        return self._publish("clf", i, lambda: DistanceCLF(self.scenes[i].goal, (0, 1)))
+
+    def shortest_path_length(self, i: int) -> float:
+        return self.scenes[i].shortest_path_length()
+
+    def render(self, i: int, trace: np.ndarray) -> np.ndarray:
+        from safenav.envs.render import render_nav
+
+        cfg: NavEnvConfig = self.config
+        pose = self.states[i, :3]
+        exact = dataclasses.replace(cfg.sensor, noise_std=0.0)
+        ranges = exact.scan(pose, self.circles[i], self.bounds[i], mask=self.mask[i])
+        return render_nav(self.scenes[i], pose, ranges, cfg.sensor.angles(), trace[:, :2])
+
+
+_NAV2D = NavEnvConfig()
+
+_AUV2D = NavEnvConfig(
+    robot="auv",
+    max_steps=600,
+    scene=SceneConfig(
+        bounds=(0.0, 20.0, 0.0, 20.0), n_obstacles=(6, 10), radius_range=(0.5, 1.5),
+        min_start_goal_distance=10.0, min_clearance=0.5, robot_radius=0.4,
+        safety_margin=0.2, goal_tolerance=0.6,
+    ),
+    sensor=RangeFinder(9, np.pi, 8.0, 0.05),
+    current_max=0.2,
+)
+
+
+class Nav2DEnv(SafeEnv):
+    """``safenav/Nav2D-v0``: unicycle among circular obstacles with a range finder."""
+
+    sim_class: ClassVar[type[BatchSim]] = NavSim
+    default_config: ClassVar[NavEnvConfig] = _NAV2D
+
+
+class AUV2DEnv(SafeEnv):
+    """``safenav/AUV2D-v0``: planar AUV with 9-beam sonar, random scenes and currents."""
+
+    sim_class: ClassVar[type[BatchSim]] = NavSim
+    default_config: ClassVar[NavEnvConfig] = _AUV2D

@@ -1,0 +1,1 @@
+"""Study scripts: configurations in, result files, tables and figures out."""

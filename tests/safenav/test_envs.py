@@ -1,0 +1,146 @@
+"""Environments: gymnasium conformance, determinism, episode semantics, batching."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import safenav
+from safenav.barriers import safety_reward, task_reward
+
+IDS = list(safenav.ENV_IDS)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    frame = env.unwrapped.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_trajectory(env_id):
+    runs = []
+    for _ in range(2):
+        env = gym.make(env_id)
+        obs, _ = env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        traj = [obs]
+        for _ in range(40):
+            obs, r, term, trunc, info = env.step(env.action_space.sample() * 0 +
+                                                 rng.uniform(-1, 1, env.action_space.shape))
+            traj.append(np.concatenate([obs, [r], info["state"]]))
+            if term or trunc:
+                break
+        runs.append(traj)
+    assert len(runs[0]) == len(runs[1])
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_info_rewards_follow_design(env_id):
+    env = gym.make(env_id, reward="mix", mix_weight=0.3)
+    base = env.unwrapped
+    obs, info = env.reset(seed=1)
+    for _ in range(30):
+        h, l = info["h"], info["l"]
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        assert info["r1"] == safety_reward(info["h"], h, base.alpha0)
+        assert info["r2"] == task_reward(info["l"], l, base.beta0)
+        assert r == pytest.approx(0.3 * info["r1"] + 0.7 * info["r2"])
+        assert info["h"] == pytest.approx(float(base.barrier.h(info["state"])))
+        if term or trunc:
+            break
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_nan_action_is_rejected_without_corrupting_state(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    before = env.unwrapped.state
+    bad = np.full(env.action_space.shape, np.nan, dtype=np.float32)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(bad)
+    np.testing.assert_array_equal(env.unwrapped.state, before)
+
+
+def test_bad_options_are_reported():
+    with pytest.raises(ValueError, match=r"alpha0 must lie in the open interval"):
+        gym.make("safenav/Nav2D-v0", alpha0=1.5)
+    with pytest.raises(ValueError, match="unknown option"):
+        gym.make("safenav/Nav2D-v0", not_an_option=1)
+    with pytest.raises(ValueError, match="reward must be one of"):
+        gym.make("safenav/CartPoleSafe-v0", reward="fast")
+
+
+def _drive_into_obstacle(env_id):
+    env = gym.make(env_id)
+    base = env.unwrapped
+    for seed in range(50):
+        obs, info = env.reset(seed=seed)
+        c = base.scene.obstacles[0, :2]
+        for _ in range(base.config.max_steps):
+            x = info["state"]
+            heading = np.arctan2(c[1] - x[1], c[0] - x[0])
+            err = (heading - x[2] + np.pi) % (2 * np.pi) - np.pi
+            obs, r, term, trunc, info = env.step(np.array([1.0, np.clip(2 * err, -1, 1)]))
+            if term or trunc:
+                break
+        if info["outcome"] == "collision":
+            return info, term, trunc
+    raise AssertionError("never collided")
+
+
+@pytest.mark.parametrize("env_id", ["safenav/Nav2D-v0", "safenav/AUV2D-v0"])
+def test_collision_is_terminal(env_id):
+    info, term, trunc = _drive_into_obstacle(env_id)
+    assert term and not trunc and info["clearance"] < 0 and info["h"] < 0
+
+
+def test_goal_is_terminal_and_time_limit_truncates():
+    import controllers
+
+    env = gym.make("safenav/Nav2D-v0")
+    ctrl = controllers.make("nominal", env)
+    df = safenav.rollout(ctrl, env, range(5))
+    assert set(df.outcome) <= {"success", "collision", "timeout"}
+    env = gym.make("safenav/Nav2D-v0", max_steps=3)
+    obs, info = env.reset(seed=0)
+    for _t in range(3):
+        obs, r, term, trunc, info = env.step(np.zeros(2, dtype=np.float32))
+    assert trunc and not term and info["outcome"] == "timeout"
+
+
+def test_cartpole_success_is_graded_at_the_time_limit():
+    import controllers
+
+    env = gym.make("safenav/CartPoleSafe-v0", max_steps=400)
+    df = safenav.rollout(controllers.make("nominal", env), env, [0])
+    assert df.outcome[0] == "success" and df.steps[0] == 400
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_vector_rows_reproduce_single_env(env_id):
+    kw = {"sensor": safenav.env_class(env_id).default_config.sensor.__class__(
+        9, np.pi, 8.0, 0.0)} if env_id == "safenav/AUV2D-v0" else {}
+    n = 3
+    vec = safenav.make_vec(env_id, n, max_steps=25, **kw)
+    obs_v, _ = vec.reset(seed=10)
+    singles = [gym.make(env_id, max_steps=25, **kw) for _ in range(n)]
+    obs_s = [e.reset(seed=10 + i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(obs_v, np.stack(obs_s))
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        a = rng.uniform(-1, 1, (n, *vec.single_action_space.shape)).astype(np.float32)
+        obs_v, r_v, term_v, trunc_v, info_v = vec.step(a)
+        for i, e in enumerate(singles):
+            o, r, term, trunc, info = e.step(a[i])
+            assert r == r_v[i] and term == term_v[i] and trunc == trunc_v[i]
+            assert info["r1"] == info_v["r1"][i]
+            assert safenav.OUTCOME_CODES[info["outcome"]] == info_v["outcome"][i]
+            if term or trunc:
+                np.testing.assert_array_equal(o, info_v["final_obs"][i])
+                o, _ = e.reset()
+            np.testing.assert_array_equal(o, obs_v[i])
