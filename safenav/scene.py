@@ -212,18 +212,16 @@ def generate_scene(cfg: SceneConfig, rng: np.random.Generator) -> Scene:
         if np.hypot(*(goal - start)) < cfg.min_start_goal_distance:
             continue
         n = int(rng.integers(cfg.n_obstacles[0], cfg.n_obstacles[1] + 1))
-        obstacles = []
-        for _ in range(50 * max(n, 1)):
-            if len(obstacles) == n:
-                break
-            r = rng.uniform(*cfg.radius_range)
-            c = _sample_free_point(cfg, rng, 0.0)
-            if min(np.hypot(*(c - start)), np.hypot(*(c - goal))) < r + keep_out:
-                continue
-            obstacles.append((c[0], c[1], r))
-        if len(obstacles) < n:
+        # Candidates in one vectorised draw; keep the first n that leave start and goal free.
+        k = 8 * max(n, 1)
+        radii = rng.uniform(*cfg.radius_range, size=k)
+        xmin, xmax, ymin, ymax = cfg.bounds
+        centres = np.stack([rng.uniform(xmin, xmax, k), rng.uniform(ymin, ymax, k)], axis=1)
+        gap = np.minimum(np.hypot(*(centres - start).T), np.hypot(*(centres - goal).T))
+        keep = np.flatnonzero(gap >= radii + keep_out)[:n]
+        if len(keep) < n:
             continue
-        obs = np.array(obstacles, dtype=float).reshape(-1, 3)
+        obs = np.column_stack([centres[keep], radii[keep]]).reshape(-1, 3)
         # A clear straight line proves reachability without building the graph.
         if not segment_clear(start, goal, obs, inflate=inflate) and not np.isfinite(
             shortest_path_length(start, goal, obs, cfg.bounds, inflate=inflate,
