@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
-__all__ = ["REGISTRY", "make"]
+__all__ = ["MPCCBF", "REGISTRY", "CBFQPConfig", "CBFQPFilter", "FilterResult", "make"]
 
 REGISTRY: dict[str, str] = {
     "nominal": "controllers.nominal:make_nominal",
@@ -32,3 +32,14 @@ def make(name: str, env, **config):
         raise KeyError(f"unknown controller {name!r}; known: {sorted(REGISTRY)}")
     module, attr = REGISTRY[name].split(":")
     return getattr(import_module(module), attr)(env, **config)
+
+
+_LAZY = {"CBFQPFilter": "controllers.cbf_qp", "CBFQPConfig": "controllers.cbf_qp",
+         "FilterResult": "controllers.cbf_qp", "MPCCBF": "controllers.mpc_cbf"}
+
+
+def __getattr__(name: str):
+    """Lazy access to the filter classes (``controllers.CBFQPFilter`` etc.)."""
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'controllers' has no attribute {name!r}")
