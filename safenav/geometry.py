@@ -36,35 +36,42 @@ Dijkstra's algorithm (:func:`scipy.sparse.csgraph.dijkstra`).
 
 *Tangent nodes.* For ``start`` and ``goal`` and every disc, the two tangent lines from the
 point to the disc are followed past the tangent point up to the polygon boundary, and the
-corner where a tangent from ``start`` meets a tangent from ``goal`` (same winding) is added.
-These matter when an endpoint lies within the polygon overhang
+corner where a tangent from ``start`` meets a tangent from ``goal`` of the same winding is
+added. These matter when an endpoint lies within the polygon overhang
 (:math:`R \le \lVert p - c\rVert < R/\cos(\pi/s)`), e.g. a robot resting on its safety
-boundary: without them such an endpoint may see only polygon vertices behind it.
+boundary: without them such an endpoint may see only polygon vertices behind it. They also
+serve as extra waypoints in gaps too narrow for the polygon vertices.
 
 *Reduced graph.* Only *supporting* edges are tested: an edge at a polygon vertex :math:`v` of
 polygon :math:`i` is kept when its line leaves both polygon neighbours of :math:`v` on the same
 (closed) side, i.e. it does not cut polygon :math:`i` at :math:`v`. Every polygon edge and every
-common tangent of two polygons is supporting; edges at ``start``, ``goal`` and the tangent
-nodes are not restricted at those nodes. This discards all but about :math:`(2/s)^2` of the
-vertex-to-vertex pairs before the segment-disc test. It can drop a graph path that bends
-*away* from a polygon at one of its vertices; such paths only arise from the discretisation,
-and in randomised comparisons with the unreduced graph the reduced one was never more than
-0.5 % longer (``sides = 6``).
+common tangent of two polygons is supporting; edges are not restricted at ``start``, ``goal``
+or the tangent nodes. This discards all but about :math:`(2/s)^2` of the vertex-to-vertex
+pairs before the segment-disc test. It can drop a graph path that bends *away* from a polygon
+at one of its vertices; such paths only arise from the discretisation.
+In 700 random scenes of up to 24 discs (``sides`` in {6, 12, 32}, 30 % of the endpoints
+on a disc boundary) compared with the unreduced graph, the reduced one was never longer at
+``sides = 32``; it was longer in 1 scene at ``sides = 12`` (by 0.06 %) and 6 at ``sides = 6``
+(by up to 9.6 %, in crowded scenes where the coarse polygons close gaps).
 
 Guarantees
 ----------
 * **Feasible.** Every returned segment misses every open inflated disc (up to the relative
   tolerance :math:`10^{-9}` of the radius) and every waypoint lies in :math:`W`.
 * **Near-optimal.** The exact shortest path consists of straight segments tangent to the discs
-  and arcs of the disc boundaries. The graph path replaces an arc of angle :math:`\theta`
-  by a chain tangent to the disc at angles at most :math:`2\pi/s` apart, of length
-  :math:`\sum_k 2R\tan(\Delta_k/2) \le R\theta \tan(\pi/s)/(\pi/s) \le R\theta/\cos(\pi/s)`:
-  the length exceeds the exact one by at most a factor :math:`1/\cos(\pi/s)` on the arc parts
-  (:math:`\approx 1.0048` for :math:`s = 32`), and the tangent parts are not lengthened. This
-  assumes the polygon vertices the path needs are present, i.e. gaps between obstacles (or an
-  obstacle and a wall) are wider than the polygon overhang :math:`R(1/\cos(\pi/s) - 1)`. A
-  narrower gap may be missed: the path is then longer, or the goal is reported unreachable,
-  but a returned path is still feasible.
+  and arcs of the disc boundaries. The graph path follows the circumscribed polygons instead:
+  an arc of angle :math:`\theta` becomes a chain tangent to the disc at angles at most
+  :math:`2\pi/s` apart, of length
+  :math:`\sum_k 2R\tan(\Delta_k/2) \le R\theta\,\tan(\pi/s)/(\pi/s) \le R\theta/\cos(\pi/s)`,
+  so the length exceeds the exact one by at most a factor :math:`1/\cos(\pi/s)` on the arc
+  parts (:math:`\approx 1.0048` for :math:`s = 32`); around a single disc the tangent parts
+  are unchanged, which the tests check. More generally, with :math:`L^*` the exact length and
+  :math:`L^*_s` the exact length when every disc is grown to its polygon's circumradius
+  :math:`R_i/\cos(\pi/s)`, the graph contains the reduced visibility graph of the polygons,
+  so :math:`L^* \le L \le L^*_s` whenever ``start`` and ``goal`` lie outside the grown discs.
+  Consequently a gap narrower than the polygon overhang :math:`R(1/\cos(\pi/s) - 1)` may be
+  missed: the path is then longer, or the goal is reported unreachable, but a returned path
+  is still feasible.
 
 An unreachable goal gives ``(inf, empty (0, 2) array)``.
 """
@@ -204,8 +211,15 @@ def _segments_clear(
     return ~np.any(blocked, axis=1)
 
 
+def _slack(nodes: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    r"""(n, m) table :math:`\max(\lVert P - c\rVert^2 - R'^2, 0)`, :math:`R' = R(1-10^{-9})`."""
+    gx = nodes[:, 0:1] - centres[None, :, 0]
+    gy = nodes[:, 1:2] - centres[None, :, 1]
+    return np.maximum(gx * gx + gy * gy - ((radii * (1.0 - _REL_TOL)) ** 2)[None], 0.0)
+
+
 def _node_pairs_clear(
-    nodes: np.ndarray, iu: np.ndarray, ju: np.ndarray, centres: np.ndarray, radii: np.ndarray
+    nodes: np.ndarray, iu: np.ndarray, ju: np.ndarray, centres: np.ndarray, slack: np.ndarray
 ) -> np.ndarray:
     r"""Clearance of segments ``nodes[iu] -> nodes[ju]`` whose endpoints are all free.
 
@@ -219,21 +233,30 @@ def _node_pairs_clear(
         0 < -f\cdot d < d\cdot d \quad\text{and}\quad
         (f\cdot d)^2 > (\lVert f\rVert^2 - R'^2)\, d\cdot d .
 
-    ``f . d = p . d - c . d`` is one matrix product; ``|f|^2 - R'^2`` is tabulated per
-    (node, disc). Returns (k,) bool, True when clear of every disc.
+    ``f . d = p . d - c . d``; ``slack`` tabulates ``|f|^2 - R'^2`` per (node, disc) (see
+    :func:`_slack`). The (pair, disc) arrays are processed in cache-sized chunks of pairs.
+    Returns (k,) bool, True when clear of every disc.
     """
     k = iu.shape[0]
-    if radii.size == 0 or k == 0:
-        return np.ones(k, dtype=bool)
-    gx = nodes[:, 0:1] - centres[None, :, 0]
-    gy = nodes[:, 1:2] - centres[None, :, 1]
-    slack = np.maximum(gx * gx + gy * gy - ((radii * (1.0 - _REL_TOL)) ** 2)[None], 0.0)
+    m = centres.shape[0]
+    out = np.ones(k, dtype=bool)
+    if m == 0 or k == 0:
+        return out
     p = nodes[iu]
     d = nodes[ju] - p
     dd = np.einsum("ij,ij->i", d, d)[:, None]
-    fd = np.einsum("ij,ij->i", p, d)[:, None] - d @ centres.T  # (k, m)
-    blocked = (fd < 0.0) & (fd > -dd) & (fd * fd > slack[iu] * dd)
-    return ~np.any(blocked, axis=1)
+    pd = np.einsum("ij,ij->i", p, d)[:, None]
+    c_t = np.ascontiguousarray(centres.T)
+    chunk = max(1, (1 << 15) // m)
+    for a in range(0, k, chunk):
+        sl = slice(a, a + chunk)
+        fd = d[sl] @ c_t  # c . d, (chunk, m)
+        np.subtract(pd[sl], fd, out=fd)  # f . d = p . d - c . d
+        blocked = (fd < 0.0) & (fd > -dd[sl])
+        fd *= fd
+        blocked &= fd > slack[iu[sl]] * dd[sl]
+        out[sl] = ~blocked.any(axis=1)
+    return out
 
 
 def segment_clear(p: object, q: object, circles: object, *, inflate: float = 0.0) -> np.ndarray:
@@ -253,7 +276,8 @@ def segment_clear(p: object, q: object, circles: object, *, inflate: float = 0.0
     np.ndarray
         Boolean array of the broadcast batch shape ``(...)``: True when, for every disc,
         :math:`\min_{t\in[0,1]} \lVert p + t(q - p) - c_i \rVert \ge R_i (1 - 10^{-9})`
-        (tangent segments count as clear). Walls are not considered.
+        (tangent segments count as clear). Discs with :math:`R_i = 0` have an empty interior
+        and never block. Walls are not considered.
     """
     pa = np.asarray(p, dtype=np.float64)
     qa = np.asarray(q, dtype=np.float64)
@@ -305,16 +329,16 @@ def _endpoint_tangent_nodes(
     :math:`T_\pm` continues along the counter-clockwise (+) or clockwise (-) tangent and leaves
     the circumscribed polygon, whose edge normals are at angles :math:`(2k+1)\pi/s`, at
     :math:`X_\pm = T_\pm + R\tan(\delta_\pm/2)\,u_\pm`, where :math:`\delta_\pm \in [0, 2\pi/s)` is
-    the angle from :math:`\alpha_\pm` to the next edge normal in the direction of travel.
-    :math:`X_\pm` lies on a polygon edge, so ``p -> X -> edge vertex`` is tangent-clear of the
-    disc. Without these nodes an endpoint inside a polygon's overhang
+    the angle from :math:`\alpha_\pm` to the next edge normal :math:`\gamma` in the direction of
+    travel. :math:`X_\pm` lies on a polygon edge, so ``p -> X -> edge vertex`` is tangent-clear
+    of the disc. Without these nodes an endpoint inside a polygon's overhang
     (:math:`R \le d < R/\cos(\pi/s)`) may only see vertices behind it.
 
     The corner where the start's (+) tangent meets the goal's (-) tangent (and vice versa),
-    at angle :math:`(a_1 + a_2)/2` and radius :math:`R/\cos(\Delta/2)`, is added too: it is the
-    shortest way around a disc when the arc is shorter than one polygon edge.
+    at angle :math:`(a_1 + a_2)/2` and radius :math:`R/\cos(\Delta/2)`, is the shortest way
+    around a disc when the arc is shorter than one polygon edge.
 
-    Returns a ``(k, 2)`` array (points may lie outside the free space; the caller filters).
+    Returns a ``(k, 2)`` array; points may lie outside the free space (the caller filters).
     """
     if radii.size == 0:
         return np.zeros((0, 2))
@@ -327,24 +351,20 @@ def _endpoint_tangent_nodes(
     half = np.pi / sides
     d_plus = np.mod(half - a_plus, step)  # CCW angle to the next edge normal
     d_minus = np.mod(a_minus - half, step)  # CW angle to the next edge normal
-    r_ = radii[None, :]
-    cx, cy = centres[None, :, 0], centres[None, :, 1]
-    t_p, t_m = r_ * np.tan(d_plus / 2.0), r_ * np.tan(d_minus / 2.0)
-    # T + t u with u+ = (-sin a, cos a) and u- = (sin a, -cos a)
-    x_plus = np.stack(
-        [
-            cx + r_ * np.cos(a_plus) - t_p * np.sin(a_plus),
-            cy + r_ * np.sin(a_plus) + t_p * np.cos(a_plus),
-        ],
-        axis=-1,
-    )
-    x_minus = np.stack(
-        [
-            cx + r_ * np.cos(a_minus) + t_m * np.sin(a_minus),
-            cy + r_ * np.sin(a_minus) - t_m * np.cos(a_minus),
-        ],
-        axis=-1,
-    )
+    cen = centres[None, :, :]
+    r_ = radii[None, :, None]
+
+    def polar(angle: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        return cen + radius * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+    def ccw(angle: np.ndarray) -> np.ndarray:
+        return np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+
+    # X = T + R tan(delta/2) u, u+ = ccw(a+), u- = -ccw(a-)
+    x_plus = polar(a_plus, r_) + r_ * np.tan(d_plus / 2.0)[..., None] * ccw(a_plus)
+    x_minus = polar(a_minus, r_) - r_ * np.tan(d_minus / 2.0)[..., None] * ccw(a_minus)
+    x_nodes = np.concatenate([x_plus.reshape(-1, 2), x_minus.reshape(-1, 2)])
+
     # Corners: CCW start(+) -> goal(-), CW start(-) -> goal(+).
     delta_ccw = np.mod(a_minus[1] - a_plus[0], 2.0 * np.pi)
     delta_cw = np.mod(a_minus[0] - a_plus[1], 2.0 * np.pi)
@@ -355,7 +375,7 @@ def _endpoint_tangent_nodes(
     rr = np.concatenate([radii, radii])[ok] / cos_half[ok]
     cc = np.concatenate([centres, centres])[ok]
     corners = cc + rr[:, None] * np.stack([np.cos(mid[ok]), np.sin(mid[ok])], axis=-1)
-    return np.concatenate([x_plus.reshape(-1, 2), x_minus.reshape(-1, 2), corners])
+    return np.concatenate([x_nodes, corners])
 
 
 def _candidate_pairs(
@@ -370,11 +390,12 @@ def _candidate_pairs(
 
     Node :math:`i` supports direction :math:`P_j - P_i` when
     :math:`\mathrm{cross}(P_j - P_i, e^-_i)\,\mathrm{cross}(P_j - P_i, e^+_i) \ge -\epsilon_i`,
-    where :math:`e^\mp_i` point to the polygon neighbours (zero for special nodes, which support
-    every direction) and :math:`\mathrm{cross}(P_j - P_i, e) = P_j\cdot e^\perp - P_i\cdot
-    e^\perp` with :math:`e^\perp = (e_y, -e_x)`; :math:`\epsilon_i` absorbs rounding for
-    collinear triples (a polygon's own edges). Pairs touching node 0 or 1 (start, goal) are
-    always candidates. Rows are processed in blocks so memory stays :math:`O(n)` per block.
+    where :math:`e^\mp_i` point to its polygon neighbours and
+    :math:`\mathrm{cross}(P_j - P_i, e) = P_j\cdot e^\perp - P_i\cdot e^\perp` with
+    :math:`e^\perp = (e_y, -e_x)`; :math:`\epsilon_i` absorbs rounding for collinear triples
+    (a polygon's own edges). Nodes with :math:`e^\mp = 0` support every direction. A pair is
+    a candidate when both ends support it, or when it touches node 0 or 1 (start, goal). Rows
+    are processed in blocks so memory stays :math:`O(n)` per block.
     """
     n = nodes.shape[0]
     perp_prev = np.stack([e_prev[:, 1], -e_prev[:, 0]], axis=1)
@@ -382,6 +403,7 @@ def _candidate_pairs(
     off_prev = np.einsum("ij,ij->i", perp_prev, nodes)
     off_next = np.einsum("ij,ij->i", perp_next, nodes)
     tol = (1e-9 * extent**2) * np.hypot(*e_prev.T) * np.hypot(*e_next.T)
+    slack = _slack(nodes, centres, radii)
 
     def support(rows: slice, cols: slice) -> np.ndarray:
         """support[i, j] for i in rows (the deciding node), j in cols."""
@@ -401,11 +423,12 @@ def _candidate_pairs(
         cand = support(rows, cols) & support(cols, rows).T  # (b - a, n - a - 1)
         if a < 2:
             cand[: 2 - a, :] = True
-        cand &= np.arange(a + 1, n)[None, :] > np.arange(a, b)[:, None]  # j > i
+        h = b - a  # only the leading h x h corner straddles the diagonal j = i
+        cand[:, :h] &= np.arange(a + 1, a + 1 + h)[None, :] > np.arange(a, b)[:, None]
         ii, jj = np.nonzero(cand)
         ii += a
         jj += a + 1
-        clear = _node_pairs_clear(nodes, ii, jj, centres, radii)
+        clear = _node_pairs_clear(nodes, ii, jj, centres, slack)
         out_i.append(ii[clear])
         out_j.append(jj[clear])
     if not out_i:
@@ -490,14 +513,13 @@ def shortest_path(
 
     extra = _endpoint_tangent_nodes(straight, centres, radii, sides)
     extra = extra[_free(extra, centres, radii, inner)]
-    n_special = 2 + extra.shape[0]
     nodes = np.concatenate([straight, extra, verts])  # 0 = start, 1 = goal
-    n = nodes.shape[0]
-
-    e_prev = np.concatenate([np.zeros((n_special, 2)), prev_v - verts])
-    e_next = np.concatenate([np.zeros((n_special, 2)), next_v - verts])
+    n_free = 2 + extra.shape[0]  # nodes that support every direction
+    e_prev = np.concatenate([np.zeros((n_free, 2)), prev_v - verts])
+    e_next = np.concatenate([np.zeros((n_free, 2)), next_v - verts])
     extent = float(np.max(np.abs(nodes))) + float(np.max(box[1::2] - box[0::2]))
     iu, ju = _candidate_pairs(nodes, e_prev, e_next, extent, centres, radii)
+    n = nodes.shape[0]
     weights = np.hypot(*(nodes[ju] - nodes[iu]).T)
     graph = csr_matrix((weights, (iu, ju)), shape=(n, n))
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)

@@ -15,10 +15,11 @@ where :math:`\sigma` is ``noise_std`` (:math:`\varepsilon = 0` when :math:`\sigm
 *Circle* :math:`i` (centre :math:`c_i`, radius :math:`r_i`): with :math:`w = c_i - o`,
 points on the ray satisfy :math:`\lVert o + t u - c_i \rVert^2 = r_i^2`, i.e.
 :math:`t^2 - 2 b t + q = 0` with :math:`b = u \cdot w` and :math:`q = \lVert w \rVert^2 - r_i^2`.
-The roots are :math:`t_\mp = b \mp \sqrt{b^2 - q}`. Outside or on the circle
-(:math:`q \ge 0`) the ray hits it at :math:`t_i = t_- \ge 0` iff :math:`b \ge 0` and
-:math:`b^2 \ge q` (tangent rays count as hits), otherwise :math:`t_i = \infty`. A pose strictly
-inside any circle (:math:`q < 0`) reads 0 on every beam.
+The roots are :math:`t_\mp = b \mp \sqrt{b^2 - q}`. Outside the circle (:math:`q > 0`)
+both roots have the sign of :math:`b`, so the nearest non-negative root is
+:math:`t_i = t_-` when :math:`b \ge 0` and :math:`b^2 \ge q` (tangent rays count as hits), and
+:math:`t_i = \infty` otherwise. A pose inside or on any circle (:math:`q \le 0`, where
+:math:`t = 0` or a root of each sign exists) reads 0 on every beam.
 
 *Walls* :math:`[x_{\min}, x_{\max}] \times [y_{\min}, y_{\max}]`, pose assumed inside:
 :math:`t_{\text{wall}} = \min(t_x, t_y)` with :math:`t_x = (x_{\max} - x)/u_x` if
@@ -31,6 +32,7 @@ Everything is broadcast over (poses, beams, circles) with numpy; there are no Py
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 from numbers import Integral, Real
@@ -40,6 +42,10 @@ import numpy as np
 __all__ = ["RangeFinder"]
 
 _TWO_PI = 2.0 * np.pi
+# Walls in the order (xmin, xmax, ymin, ymax): pose coordinate, sign and outward normal.
+_WALL_AXIS = np.array([0, 0, 1, 1])
+_WALL_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])
+_WALL_NORMALS_T = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])  # rows n_k
 
 
 @dataclass(frozen=True)
@@ -53,8 +59,9 @@ class RangeFinder:
     fov:
         Total angular width in radians, ``0 < fov <= 2*pi``. Beam angles (body frame, 0 =
         heading, counter-clockwise positive) are evenly spaced over ``[-fov/2, fov/2]``
-        including both ends; one beam sits at 0. For ``fov == 2*pi`` the ``+pi`` end is dropped
-        (it coincides with ``-pi``), giving spacing ``2*pi/n_beams``.
+        including both ends (so an odd ``n_beams`` has a beam at 0); ``n_beams == 1`` gives a
+        single beam at 0. For ``fov == 2*pi`` the ``+pi`` end is dropped (it coincides with
+        ``-pi``): angles ``-pi + 2*pi*k/n_beams``, so an *even* ``n_beams`` has a beam at 0.
     max_range:
         Maximum range in metres, ``> 0``; readings are clipped to ``[0, max_range]``.
     noise_std:
@@ -85,7 +92,10 @@ class RangeFinder:
 
     @cached_property
     def _beams(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Read-only ``(angles, cos(angles), sin(angles))``, computed once per instance."""
+        """Read-only beam angles ``(n,)``, unit vectors ``(n, 2)`` and phases ``(n, 2)``.
+
+        ``cos(theta + phase)`` is the world-frame unit vector of each beam for heading theta.
+        """
         n = int(self.n_beams)
         half = 0.5 * float(self.fov)
         if n == 1:
@@ -94,10 +104,11 @@ class RangeFinder:
             angles = np.linspace(-half, half, n, endpoint=False)
         else:
             angles = np.linspace(-half, half, n)
-        out = (angles, np.cos(angles), np.sin(angles))
-        for arr in out:
+        unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+        phase = np.stack([angles, angles - 0.5 * np.pi], axis=-1)
+        for arr in (angles, unit, phase):
             arr.setflags(write=False)
-        return out
+        return angles, unit, phase
 
     def angles(self) -> np.ndarray:
         """Body-frame beam angles, shape ``(n_beams,)``, radians, increasing."""
@@ -122,7 +133,8 @@ class RangeFinder:
             ``(m, 3)`` rows ``[cx, cy, r]`` shared by all poses, or ``(B, m, 3)`` per pose
             (batch only); ``m`` may be 0. Unmasked rows must be finite with ``r >= 0``.
         bounds:
-            ``(4,)`` ``(xmin, xmax, ymin, ymax)``, or ``(B, 4)`` per pose (batch only).
+            ``(4,)`` ``(xmin, xmax, ymin, ymax)``, or ``(B, 4)`` per pose (batch only). An
+            infinite entry means no wall on that side.
         mask:
             Optional boolean ``(m,)`` or ``(B, m)`` (batch only); True = obstacle present.
             Masked-out rows are ignored entirely, whatever their values (NaN included), so
@@ -157,47 +169,68 @@ class RangeFinder:
             raise ValueError(
                 f"poses must have shape (3,) or (B, 3) [x, y, heading], got {pose.shape}"
             )
-        if not np.isfinite(pose).all():
+        # The sum is a cheap screen (finite entries can only overflow it when huge).
+        if not math.isfinite(float(pose.sum())) and not np.isfinite(pose).all():
             raise ValueError("poses must be finite")
         n_pose = pose.shape[0]
 
         circ, valid = self._circles(circles, mask, n_pose, single)
         box = self._bounds(bounds, n_pose, single)
 
-        x = pose[:, 0:1]  # (B, 1)
-        y = pose[:, 1:2]
-        ch = np.cos(pose[:, 2:3])
-        sh = np.sin(pose[:, 2:3])
-        _, cos_a, sin_a = self._beams
-        ux = ch * cos_a - sh * sin_a  # (B, n)
-        uy = sh * cos_a + ch * sin_a
+        # Beam directions u[b, k] = (cos(theta_b + phi_k), sin(theta_b + phi_k)), (B, n, 2).
+        n_beam = int(self.n_beams)
+        _, unit, phase = self._beams
+        if n_pose * n_beam <= 256:  # few beams: one cos call, sin(a) = cos(a - pi/2)
+            u = np.cos(pose[:, 2, None, None] + phase)
+        else:  # many beams: rotate the body-frame unit vectors, u = unit @ R(theta)^T
+            ch, sh = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+            rot_t = np.empty((n_pose, 2, 2))
+            rot_t[:, 0, 0] = ch
+            rot_t[:, 0, 1] = sh
+            rot_t[:, 1, 0] = -sh
+            rot_t[:, 1, 1] = ch
+            u = unit @ rot_t
+        u_flat = u.reshape(-1, 2).T  # (2, B*n)
+        # Intermediate arrays put the reduced axis (walls, circles) first, so the min over it
+        # is an elementwise minimum of contiguous (B, n) slabs.
 
-        # Walls.
-        num_x = np.where(ux > 0.0, box[:, 1:2] - x, box[:, 0:1] - x)
-        num_y = np.where(uy > 0.0, box[:, 3:4] - y, box[:, 2:3] - y)
-        t_x = np.divide(num_x, ux, out=np.full(ux.shape, np.inf), where=ux != 0.0)
-        t_y = np.divide(num_y, uy, out=np.full(uy.shape, np.inf), where=uy != 0.0)
-        ranges = np.minimum(t_x, t_y)
+        # Candidate hit distances, one (B, n) slab per wall and per circle, inf = no hit.
+        m = circ.shape[1]
+        t = np.full((4 + m, n_pose, n_beam), np.inf)
 
-        # Circles.
-        if circ.shape[1] > 0:
-            wx = circ[:, :, 0] - x  # (B or 1 -> B, m)
-            wy = circ[:, :, 1] - y
-            q = wx * wx + wy * wy - circ[:, :, 2] * circ[:, :, 2]
+        # Walls: distance d_k >= 0 to wall k along its outward normal n_k, closing speed
+        # c_k = u . n_k, t_k = d_k / c_k for c_k > 0.
+        d = ((box - pose[:, _WALL_AXIS]) * _WALL_SIGN).T[:, :, None]  # (4, B, 1)
+        c = (_WALL_NORMALS_T @ u_flat).reshape(4, n_pose, n_beam)
+        np.divide(d, c, out=t[:4], where=c > 0.0)
+
+        # Circles: b = u . w, q = |w|^2 - r^2, hit at b - sqrt(b^2 - q) if b >= 0, b^2 >= q.
+        if m > 0:
+            w = circ[:, :, :2] - pose[:, None, :2]  # (B, m, 2)
+            w2 = w * w
+            q = (w2[:, :, 0] + w2[:, :, 1] - circ[:, :, 2] ** 2).T  # (m, B)
             if valid is not None:
-                q = np.where(valid, q, np.inf)  # masked: b^2 - q = -inf, never a hit
-            b = ux[:, :, None] * wx[:, None, :] + uy[:, :, None] * wy[:, None, :]  # (B, n, m)
-            disc = b * b - q[:, None, :]
-            hit = (disc >= 0.0) & (b >= 0.0)
-            t = b - np.sqrt(np.where(hit, disc, 0.0))
-            ranges = np.minimum(ranges, np.where(hit, t, np.inf).min(axis=2))
-            inside = (q < 0.0).any(axis=1)  # (B,)
-            ranges = np.where(inside[:, None], 0.0, ranges)
+                q = np.where(valid.T, q, np.inf)  # masked: b^2 - q = -inf, never a hit
+            if circ.shape[0] == 1:  # shared: b = c . u - o . u, one matrix product
+                o_u = np.matmul(u, pose[:, :2, None])[:, :, 0]  # (B, n)
+                bb = (circ[0, :, :2] @ u_flat).reshape(m, n_pose, n_beam) - o_u
+            else:
+                bb = np.ascontiguousarray(np.matmul(w, u.transpose(0, 2, 1)).transpose(1, 0, 2))
+            disc = bb * bb
+            disc -= q[:, :, None]  # (m, B, n)
+            hit = (disc >= 0.0) & (bb >= 0.0)
+            t_circ = t[4:]
+            np.sqrt(disc, out=t_circ, where=hit)
+            np.subtract(bb, t_circ, out=t_circ, where=hit)
+        ranges = np.minimum.reduce(t, axis=0)  # (B, n)
+        if m > 0:
+            ranges[(q <= 0.0).any(axis=0)] = 0.0  # inside or on a circle
 
         if self.noise_std > 0.0:
             assert rng is not None
-            ranges = ranges + rng.normal(0.0, self.noise_std, size=ranges.shape)
-        ranges = np.clip(ranges, 0.0, self.max_range)
+            ranges += rng.normal(0.0, self.noise_std, size=ranges.shape)
+        np.minimum(ranges, self.max_range, out=ranges)
+        np.maximum(ranges, 0.0, out=ranges)
         return ranges[0] if single else ranges
 
     # ----------------------------------------------------------------------------------
@@ -240,8 +273,10 @@ class RangeFinder:
                 raise ValueError(f"mask must have shape {expect}, got {valid.shape}")
             circ = np.where(valid[:, :, None], circ, 0.0)
 
-        bad = ~np.isfinite(circ).all(axis=2) | (circ[:, :, 2] < 0.0)
-        if bad.any():
+        if m and not (math.isfinite(float(circ.sum())) and circ[:, :, 2].min() >= 0.0):
+            bad = ~np.isfinite(circ).all(axis=2) | ~(circ[:, :, 2] >= 0.0)
+            if not bad.any():  # the sum overflowed on huge but finite entries
+                return circ, valid
             idx = tuple(int(v) for v in np.argwhere(bad)[0])
             where = f"circles[{idx[1]}]" if circ.shape[0] == 1 else f"circles[{idx[0]}, {idx[1]}]"
             raise ValueError(
@@ -255,14 +290,21 @@ class RangeFinder:
         """Validate ``bounds``; return ``(B or 1, 4)``."""
         box = np.asarray(bounds, dtype=np.float64)
         if box.shape == (4,):
-            box = box[None, :]
-        elif single or box.shape != (n_pose, 4):
+            xmin, xmax, ymin, ymax = box.tolist()
+            if not (xmin < xmax and ymin < ymax):  # False for NaN
+                raise ValueError(
+                    f"bounds need xmin < xmax and ymin < ymax (no NaN), got {box.tolist()}"
+                )
+            return box[None, :]
+        if single or box.shape != (n_pose, 4):
             expect = "(4,)" if single else f"(4,) or ({n_pose}, 4)"
             raise ValueError(
                 f"bounds must have shape {expect} (xmin, xmax, ymin, ymax), got {box.shape}"
             )
-        if not np.isfinite(box).all():
-            raise ValueError("bounds must be finite")
-        if not ((box[:, 0] < box[:, 1]).all() and (box[:, 2] < box[:, 3]).all()):
-            raise ValueError("bounds need xmin < xmax and ymin < ymax for every row")
+        ok = (box[:, 0] < box[:, 1]) & (box[:, 2] < box[:, 3])  # False for NaN
+        if not ok.all():
+            row = int(np.flatnonzero(~ok)[0])
+            raise ValueError(
+                f"bounds[{row}] needs xmin < xmax and ymin < ymax (no NaN), got {box[row].tolist()}"
+            )
         return box
