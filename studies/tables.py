@@ -7,7 +7,7 @@ import pandas as pd
 
 from safenav.metrics import bootstrap_ci, wilson_interval
 
-__all__ = ["summarize", "to_markdown"]
+__all__ = ["display_table", "summarize", "to_latex", "to_markdown"]
 
 
 def _rate(outcomes: pd.Series, name: str) -> dict:
@@ -39,12 +39,12 @@ def _fmt_rate(r, lo, hi) -> str:
     return f"{100 * r:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
-def display_table(summary: pd.DataFrame) -> pd.DataFrame:
-    """Human-readable columns (percentages with intervals)."""
+def display_table(summary: pd.DataFrame, by=("env", "method")) -> pd.DataFrame:
+    """Human-readable columns (percentages with intervals); ``by`` names the key columns."""
     rows = []
     for _, c in summary.iterrows():
         rows.append({
-            "env": c["env"], "method": c["method"], "n": int(c["episodes"]),
+            **{k: c[k] for k in by}, "n": int(c["episodes"]),
             "success %": _fmt_rate(c["success"], c["success_lo"], c["success_hi"]),
             "collision %": _fmt_rate(c["collision"], c["collision_lo"], c["collision_hi"]),
             "timeout %": _fmt_rate(c["timeout"], c["timeout_lo"], c["timeout_hi"]),

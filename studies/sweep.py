@@ -1,0 +1,141 @@
+"""Shared driver of the variant studies (robustness, ablations, cartpole).
+
+Each is a study file whose ``[[variants]]`` are the sweep's points; this module runs it
+through :mod:`studies.runner`, optionally trains the learned policies a variant lacks
+(``--train-missing``: the study's ``[train]`` budget plus the variant's ``train`` table,
+into ``<out>/policies/<env>/<variant>/<method>/``), and writes ``table.{csv,md,tex}`` of
+:func:`studies.tables.summarize` by (env, method, variant), figures and a README naming
+the command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+
+import pandas as pd
+
+from studies.runner import add_backend_args, run_study
+from studies.spec import Study, _deep_merge, coerce_env_options, load_study
+from studies.store import atomic_write, atomic_write_text
+from studies.tables import display_table, summarize, to_latex, to_markdown
+
+BY = ("env", "method", "variant")
+
+
+def policy_dir(out: Path, env_id: str, variant: str, method: str) -> Path:
+    return out / "policies" / env_id.split("/")[-1] / variant / method
+
+
+def local_checkpoints(study: Study, out: Path) -> dict[str, dict[str, dict[str, str]]]:
+    """Policies trained earlier by ``--train-missing`` for the variants that lack one."""
+    found: dict[str, dict[str, dict[str, str]]] = {}
+    for variant, env_id, method in study.missing_by_variant:
+        d = policy_dir(out, env_id, variant, method)
+        if (d / "policy.npz").exists():
+            found.setdefault(variant, {}).setdefault(method, {})[env_id] = str(d)
+    return found
+
+
+def train_kwargs(table: dict) -> dict:
+    """A TOML ``[train]`` table as ``learners.train`` keywords (arrays become tuples)."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
+
+
+def train_missing(study: Study, out: Path, log=print) -> None:
+    import learners
+
+    for variant, env_id, method in study.missing_by_variant:
+        d = policy_dir(out, env_id, variant, method)
+        if (d / "policy.npz").exists():
+            continue
+        cfg = train_kwargs({**study.train, **study.variant_train.get(variant, {})})
+        steps = int(cfg.pop("steps", 20_000))
+        # The policy is trained on the variant's environment (e.g. its alpha0).
+        env_opts = coerce_env_options(env_id, variant_env_options(study, variant, env_id))
+        log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "
+            f"{cfg or 'defaults'}) into {d}")
+        t0 = time.perf_counter()
+        learners.train(env=env_id, method=method, seed=0, steps=steps, out=d,
+                       env_kwargs=env_opts, **cfg)
+        log(f"  trained in {time.perf_counter() - t0:.0f} s")
+
+
+def variant_env_options(study: Study, variant: str, env_id: str) -> dict:
+    """The raw environment options of ``variant`` on ``env_id`` (study file, then variant)."""
+    doc = tomllib.loads(study.source)
+    base = doc.get("env_options", {}).get(env_id, {})
+    for v in doc.get("variants", []):
+        if v["name"] == variant:
+            return _deep_merge(base, v.get("env_options", {}))
+    return base
+
+
+def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
+         figures: Callable[[Path], list[Path]] | None = None,
+         post: Callable[[Study, pd.DataFrame, Path], list[str]] | None = None) -> pd.DataFrame:
+    ap = argparse.ArgumentParser(prog=f"python -m studies.{name}",
+                                 description=doc.splitlines()[0])
+    ap.add_argument("--config", type=Path, default=config)
+    ap.add_argument("--profile", default=None, help="apply [profiles.NAME] (e.g. quick)")
+    ap.add_argument("--episodes", type=int, default=None)
+    ap.add_argument("--methods", default=None, help="comma-separated subset")
+    ap.add_argument("--envs", default=None, help="comma-separated subset")
+    ap.add_argument("--train-missing", action="store_true",
+                    help="train the learned policies a variant lacks (study [train] budget)")
+    add_backend_args(ap)
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    command = shlex.join(["python", "-m", f"studies.{name}",
+                          *(argv if argv is not None else sys.argv[1:])])
+    overrides = {}
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.methods:
+        overrides["methods"] = args.methods.split(",")
+    if args.envs:
+        overrides["envs"] = args.envs.split(",")
+    kw = {"profile": args.profile, "overrides": overrides, "skip_unavailable": True}
+    probe = load_study(args.config, check_build=False, **kw)
+    out = args.out or Path("results") / probe.name
+    if args.train_missing:
+        train_missing(probe, out)
+    study = load_study(args.config, variant_checkpoints=local_checkpoints(probe, out), **kw)
+    notes = [f"skipped {label}: {why}" for label, why in study.skipped]
+    if study.missing_by_variant:
+        print(f"note: {len(study.missing_by_variant)} learned (variant, env, method) "
+              f"combinations have no checkpoint and were skipped; `{command} --train-missing` "
+              f"trains them with the study's [train] budget")
+    if not study.runs:
+        print(f"{name}: nothing to run")
+        return pd.DataFrame()
+    rows = run_study(study, out, backend=args.backend, workers=args.workers,
+                     address=args.address, fresh=args.fresh, progress=not args.no_progress,
+                     command=command)
+    summary = summarize(rows, by=BY)
+    table = display_table(summary, by=BY)
+    with atomic_write(out / "table.csv") as f:
+        summary.to_csv(f, index=False)
+    atomic_write_text(out / "table.md", to_markdown(table))
+    atomic_write_text(out / "table.tex", to_latex(table))
+    print(to_markdown(table))
+    extra = post(study, rows, out) if post else []
+    if figures is not None:
+        for p in figures(out):
+            print(f"wrote {p}")
+    elapsed = time.perf_counter() - t0
+    atomic_write_text(out / "README.md", "\n".join([
+        f"# {name}: {study.description}", "", "Regenerate (resumes; `--fresh` restarts):", "",
+        f"```bash\n{command}\n```", "",
+        f"{len(study.episode_seeds)} held-out episodes per (env, method, variant); "
+        f"{len(study.runs)} runs; last invocation {elapsed / 60:.1f} min. `table.csv` holds "
+        "every statistic with its 95% interval bounds; `figures/` is regenerated by "
+        "`python -m studies.figures`.", "", *extra,
+        *(["Notes:", "", *[f"- {n}" for n in notes]] if notes else [])]) + "\n")
+    print(f"{name}: {len(rows)} episodes, {elapsed / 60:.1f} min -> {out}")
+    return summary

@@ -1,0 +1,159 @@
+"""Learned methods through the runner (policy, shielded, stochastic) and the calibration
+study end to end, on a tiny checkpoint trained in seconds."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+learners = pytest.importorskip("learners")
+pytest.importorskip("controllers.policy")
+
+from studies import calibration  # noqa: E402
+from studies.runner import run_study  # noqa: E402
+from studies.spec import StudyError, parse_study  # noqa: E402
+
+NAV = "safenav/Nav2D-v0"
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny_cac")
+    learners.train(env=NAV, method="cac", seed=0, steps=400, out=out, progress=False,
+                   learning_starts=100, stage2_critic_warmup=5, num_envs=4,
+                   actor_hidden=(16,), critic_hidden=(16,), batch_size=32,
+                   updates_per_step=1.0, env_kwargs={"max_steps": 60})
+    return out
+
+
+def _study(ckpt, methods, extra=""):
+    return f"""
+[study]
+name = "learned"
+envs = ["{NAV}"]
+methods = {json.dumps(methods)}
+episodes = 3
+[env_options."{NAV}"]
+max_steps = 60
+[checkpoints.cac]
+"{NAV}" = "{ckpt}"
+{extra}
+"""
+
+
+def test_learned_and_shielded_rows(tiny_checkpoint, tmp_path):
+    study = parse_study(_study(tiny_checkpoint, ["cac", "cac+shield"]))
+    assert study.runs[0].checkpoint_sha256 and study.runs[0].checkpoint == str(tiny_checkpoint)
+    rows = run_study(study, tmp_path, workers=1, progress=False, log=lambda *_: None)
+    assert list(rows.method) == ["cac"] * 3 + ["cac+shield"] * 3
+    shielded = rows[rows.method == "cac+shield"]
+    assert (shielded.outcome != "collision").all()  # the CBF-QP shield keeps it safe
+    assert (shielded.cbf_violations == 0).all()
+    assert (rows[rows.method == "cac"].interventions == 0).all()
+
+
+def test_checkpoint_for_wrong_seed_is_an_error(tiny_checkpoint):
+    text = _study(tiny_checkpoint, ["cac"]).replace(
+        f'"{NAV}" = "{tiny_checkpoint}"', f'"{NAV}" = {{ "3" = "{tiny_checkpoint}" }}')
+    with pytest.raises(StudyError, match="has no entry for seed 0"):
+        parse_study(text)
+
+
+def test_calibration_end_to_end(tiny_checkpoint, tmp_path):
+    cfg = tmp_path / "cal.toml"
+    cfg.write_text(_study(tiny_checkpoint, ["cac"], "[method_options.cac]\nstochastic = true")
+                   .replace("episodes = 3", "episodes = 4\nrepeats = 3"))
+    out = tmp_path / "cal"
+    stats = calibration.main(["--config", str(cfg), "--out", str(out), "--workers", "1",
+                              "--no-progress"])
+    s = stats[f"{NAV}|cac"]
+    assert s["start_states"] == 4 and s["rollouts"] == 12
+    per_start = pd.read_csv(out / "calibration.csv")
+    assert len(per_start) == 4 and (per_start.rollouts == 3).all()
+    # the certificate is the critic's at each start state's first observation
+    import gymnasium as gym
+
+    env = gym.make(NAV, max_steps=60)
+    obs = np.stack([env.reset(seed=int(x))[0] for x in per_start.seed])
+    np.testing.assert_allclose(per_start.certificate, learners.certificate(tiny_checkpoint, obs))
+    rows = pd.read_csv(out / "episodes.csv")
+    first = rows[rows.seed == rows.seed.min()]
+    assert first.repeat.tolist() == [0, 1, 2]
+    assert first.return_r2.nunique() > 1  # the stochastic policy: repeats differ
+    with np.load(out / "heatmap_Nav2D-v0_cac.npz") as z:
+        assert z["certificate"].shape == (60, 60)
+        assert np.isnan(z["certificate"]).any()  # obstacle interiors are masked
+    assert (out / "figures" / "calibration_Nav2D-v0_cac.png").exists()
+    assert (out / "figures" / "heatmap_Nav2D-v0_cac.pdf").exists()
+    assert "python -m studies.calibration --config" in (out / "README.md").read_text()
+
+
+def test_sweep_trains_missing_variant_policies(tmp_path):
+    from studies import ablations
+
+    cfg = tmp_path / "abl.toml"
+    cfg.write_text(f"""
+[study]
+name = "abl"
+envs = ["{NAV}"]
+methods = ["cac"]
+episodes = 2
+[env_options."{NAV}"]
+max_steps = 40
+[train]
+steps = 300
+learning_starts = 100
+stage2_critic_warmup = 2
+num_envs = 4
+actor_hidden = [8]
+critic_hidden = [8]
+batch_size = 16
+progress = false
+[[variants]]
+name = "default"
+[[variants]]
+name = "alpha0=0.2"
+env_options = {{ alpha0 = 0.2 }}
+""")
+    out = tmp_path / "abl"
+    argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
+    assert ablations.main(argv).empty  # no policies yet: everything skipped, nothing crashes
+    summary = ablations.main([*argv, "--train-missing"])
+    assert list(summary.variant) == ["default", "alpha0=0.2"]
+    trained = json.loads((out / "policies" / "Nav2D-v0" / "alpha0=0.2" / "cac" /
+                          "config.json").read_text())
+    assert trained["env_kwargs"]["alpha0"] == 0.2 and trained["env_kwargs"]["max_steps"] == 40
+    assert (out / "table.md").exists() and (out / "figures" / "ablations_Nav2D-v0.png").exists()
+
+
+def test_compare_train_missing_trains_and_says_so(tmp_path, capsys):
+    from studies import compare
+
+    cfg = tmp_path / "cmp.toml"
+    cfg.write_text(f"""
+[study]
+name = "cmp"
+envs = ["{NAV}"]
+methods = ["nominal", "safety_only"]
+episodes = 2
+[env_options."{NAV}"]
+max_steps = 40
+[train]
+steps = 200
+learning_starts = 100
+num_envs = 4
+actor_hidden = [8]
+critic_hidden = [8]
+batch_size = 16
+progress = false
+""")
+    out = tmp_path / "cmp"
+    summary = compare.main(["--config", str(cfg), "--out", str(out), "--workers", "1",
+                            "--no-progress", "--train-missing", "--no-figures"])
+    assert list(summary.method) == ["nominal", "safety_only"]
+    printed = capsys.readouterr().out
+    assert "training a SHORT safety_only policy" in printed
+    assert "SHORT policy trained by --train-missing" in (out / "README.md").read_text()

@@ -1,0 +1,100 @@
+"""Malformed study files fail before any work, with a message naming the problem."""
+
+from __future__ import annotations
+
+import pytest
+
+from studies.methods import scaled_model
+from studies.spec import StudyError, coerce_env_options, parse_study
+
+GOOD = """
+[study]
+name = "t"
+envs = ["safenav/Nav2D-v0"]
+methods = ["nominal"]
+episodes = 3
+"""
+
+
+def parse(text: str, **kw):
+    return parse_study(text, where="t.toml", **kw)
+
+
+def test_good_study_expands_grid():
+    s = parse(GOOD + '\n[[variants]]\nname = "a"\n[[variants]]\nname = "b"\n'
+              'env_options = { sensor = { noise_std = 0.1 } }\n')
+    assert [r.variant for r in s.runs] == ["a", "b"]
+    assert s.episode_seeds == (1_000_000, 1_000_001, 1_000_002)
+    assert s.runs[0].run_hash != s.runs[1].run_hash
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    ('methods = ["nominal", "teleport"]', "unknown method 'teleport'"),
+    ('envs = ["safenav/Moon-v0"]', "unknown environment 'safenav/Moon-v0'"),
+    ('episodes = 0', "episodes: must be an integer >= 1"),
+    ('colour = "red"', "unknown key(s) ['colour']"),
+])
+def test_bad_study_table(edit, message):
+    key = edit.split(" = ")[0]
+    lines = [ln for ln in GOOD.splitlines() if not ln.startswith(key + " ")]
+    with pytest.raises(StudyError) as e:
+        parse("\n".join([*lines, edit]))
+    assert message in str(e.value)
+    assert "t.toml" in str(e.value)
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ('[env_options."safenav/Nav2D-v0"]\nwarp_speed = 9', "unknown option 'warp_speed'"),
+    ('[env_options."safenav/Nav2D-v0"]\nsensor = { beams = 4 }', "unknown option 'beams'"),
+    ('[env_options."safenav/Nav2D-v0"]\nalpha0 = 1.5', "alpha0"),
+    ('[env_options."safenav/AUV2D-v0"]\nmax_steps = 5', "not in study.envs"),
+    ('[method_options.nominal]\ngain = 3', "gain"),
+    ('[[variants]]\nname = "x"\nmodel_scale = { mass = -1 }', "positive factor"),
+    ('[[variants]]\nname = "x"\nmodel_scale = { mass = 1.3 }', "Unicycle has none"),
+    ('[profile]\nx = 1', "unknown top-level table(s) ['profile']"),
+    ('[[variants]]\nname = "x"\nmethods = ["cbf-qp"]', "unknown method 'cbf-qp'"),
+])
+def test_bad_study_options(extra, message):
+    with pytest.raises(StudyError) as e:
+        parse(GOOD + "\n" + extra)
+    assert message in str(e.value)
+
+
+def test_missing_checkpoint_is_named():
+    text = GOOD.replace('["nominal"]', '["nominal", "cac"]') + \
+        '\n[checkpoints.cac]\n"safenav/Nav2D-v0" = "/nonexistent/policy.npz"\n'
+    with pytest.raises(StudyError) as e:
+        parse(text, skip_unavailable=True)  # a checkpoint the file names must exist
+    assert "missing checkpoint for cac on safenav/Nav2D-v0" in str(e.value)
+    assert "/nonexistent/policy.npz" in str(e.value)
+
+
+def test_unknown_profile():
+    with pytest.raises(StudyError, match="unknown profile 'full'"):
+        parse(GOOD, profile="full")
+    s = parse(GOOD + "\n[profiles.full]\nepisodes = 7\n", profile="full")
+    assert len(s.episode_seeds) == 7
+
+
+def test_nested_options_keep_other_defaults():
+    opts = coerce_env_options("safenav/AUV2D-v0", {"sensor": {"noise_std": 0.3},
+                                                   "scene": {"n_obstacles": [2, 3]}})
+    assert opts["sensor"].noise_std == 0.3
+    assert opts["sensor"].n_beams == 9  # the AUV's 9-beam sonar, not the class default
+    assert opts["scene"].n_obstacles == (2, 3)
+    assert opts["scene"].bounds == (0.0, 20.0, 0.0, 20.0)
+
+
+def test_scaled_model_multiplies_parameters():
+    import gymnasium as gym
+
+    env = gym.make("safenav/AUV2D-v0")
+    env.reset(seed=3)
+    true = env.unwrapped.model
+    m = scaled_model(true, {"mass": 1.3, "damping": 0.7})
+    assert m.params.mass == pytest.approx(1.3 * true.params.mass)
+    assert m.params.damping_u == pytest.approx(0.7 * true.params.damping_u)
+    assert m.params.quad_damping_r == pytest.approx(0.7 * true.params.quad_damping_r)
+    assert m.params.current == true.params.current  # the episode's current is kept
+    with pytest.raises(ValueError, match="no parameter 'massa'"):
+        scaled_model(true, {"massa": 1.1})
