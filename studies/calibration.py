@@ -63,26 +63,14 @@ def start_certificates(spec: RunSpec, seeds, critic) -> np.ndarray:
 
 
 def observations_at(env, xy: np.ndarray, heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Observations (and clearances) of the current scene with the robot at rest at ``xy``.
-
-    Uses the navigation simulator's state and geometry update (the environment has no
-    public "observe this state" call); the simulator is restored afterwards.
-    """
-    sim = env.unwrapped.sim
-    saved = (sim.states.copy(), sim.last_action.copy())
-    obs, clear = [], []
-    try:
-        for (x, y), th in zip(xy, heading, strict=True):
-            sim.states[0] = 0.0
-            sim.states[0, :3] = (x, y, th)
-            sim.last_action[0] = 0.0
-            sim._update_geometry()
-            obs.append(sim.observe(None)[0])
-            clear.append(float(sim.clearance[0]))
-    finally:
-        sim.states[:], sim.last_action[:] = saved
-        sim._update_geometry()
-    return np.stack(obs), np.asarray(clear)
+    """Noise-free observations (and clearances) of the current scene with the robot at rest
+    at ``xy`` facing ``heading`` (``env.unwrapped.probe``; the episode is left untouched)."""
+    base = env.unwrapped
+    states = np.zeros((len(xy), base.model.state_dim))
+    states[:, :2] = xy
+    states[:, 2] = heading
+    obs, clear, _ = base.probe(states)
+    return obs, clear
 
 
 def heatmap(spec: RunSpec, seed: int, critic, n: int = 60) -> dict[str, np.ndarray]:

@@ -141,8 +141,30 @@ class BatchSim(ABC):
     def observe(self, rng: np.random.Generator | None, rows=None) -> np.ndarray:
         """Observations ``(len(rows), obs_dim)`` float32 inside ``observation_space``.
 
-        ``rows=None`` means every row.
+        ``rows=None`` means every row; ``rng=None`` means noise-free sensing.
         """
+
+    @abstractmethod
+    def set_state(self, i: int, state: np.ndarray) -> None:
+        """Put row ``i`` at the full ``state`` (velocity features at rest) and update h, l."""
+
+    def probe(self, i: int, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Noise-free observations, clearances and ``h`` of row ``i`` at each of ``states``.
+
+        The row's episode is restored afterwards (every array attribute is saved).
+        """
+        saved = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        obs, clear, h = [], [], []
+        try:
+            for x in np.atleast_2d(np.asarray(states, dtype=float)):
+                self.set_state(i, x)
+                obs.append(self.observe(None, rows=np.array([i]))[0])
+                clear.append(self.clearance[i])
+                h.append(self.h[i])
+        finally:
+            for k, v in saved.items():
+                getattr(self, k)[...] = v
+        return np.stack(obs), np.asarray(clear), np.asarray(h)
 
     @abstractmethod
     def goal_reached(self) -> np.ndarray:
@@ -282,6 +304,14 @@ class SafeEnv(gym.Env):
 
     def shortest_path_length(self) -> float:
         return self.sim.shortest_path_length(0)
+
+    def probe(self, states) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Noise-free ``(observations, clearances, h)`` with the robot at each full state in
+        ``states`` (velocity features at rest) in the current scene; the episode is untouched.
+
+        This is how certificate heatmaps evaluate ``c(s)`` over the workspace.
+        """
+        return self.sim.probe(0, states)
 
     # -- gymnasium API ------------------------------------------------------------------
     def _info(self, extra: dict | None = None) -> dict:

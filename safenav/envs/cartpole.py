@@ -102,6 +102,10 @@ class CartPoleSim(BatchSim):
         self.states = self.model.step(self.states, self.action_to_control(actions))
         self._update()
 
+    def set_state(self, i: int, state: np.ndarray) -> None:
+        self.states[i] = state
+        self._update(np.array([i]))
+
     def goal_reached(self) -> np.ndarray:
         return self.l <= self.config.goal_tolerance
 

@@ -97,6 +97,7 @@ class NavSim(BatchSim):
         self.clearance = np.zeros(n)
         self.scenes: list[Scene | None] = [None] * n
         self._published: dict[tuple[str, int], object] = {}
+        self._exact_sensor = dataclasses.replace(config.sensor, noise_std=0.0)
         xmin, xmax, ymin, ymax = sc.bounds
         self.diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
         self.n_vel = m if config.robot == "unicycle" else 3
@@ -155,12 +156,18 @@ class NavSim(BatchSim):
     def goal_reached(self) -> np.ndarray:
         return self.l <= self.config.scene.goal_tolerance
 
+    def set_state(self, i: int, state: np.ndarray) -> None:
+        self.states[i] = state
+        self.last_action[i] = 0.0
+        self._update_geometry(np.array([i]))
+
     def observe(self, rng, rows=None) -> np.ndarray:
         cfg: NavEnvConfig = self.config
         sel = slice(None) if rows is None else rows
         st = self.states[sel]
-        ranges = cfg.sensor.scan(st[:, :3], self.circles[sel], self.bounds[sel],
-                                 mask=self.mask[sel], rng=rng)
+        sensor = cfg.sensor if rng is not None else self._exact_sensor
+        ranges = sensor.scan(st[:, :3], self.circles[sel], self.bounds[sel],
+                             mask=self.mask[sel], rng=rng)
         delta = self.goals[sel] - st[:, :2]
         bearing = np.arctan2(delta[:, 1], delta[:, 0]) - st[:, 2]
         if cfg.robot == "unicycle":
@@ -205,8 +212,8 @@ class NavSim(BatchSim):
 
         cfg: NavEnvConfig = self.config
         pose = self.states[i, :3]
-        exact = dataclasses.replace(cfg.sensor, noise_std=0.0)
-        ranges = exact.scan(pose, self.circles[i], self.bounds[i], mask=self.mask[i])
+        ranges = self._exact_sensor.scan(pose, self.circles[i], self.bounds[i],
+                                         mask=self.mask[i])
         return render_nav(self.scenes[i], pose, ranges, cfg.sensor.angles(), trace[:, :2])
 
 

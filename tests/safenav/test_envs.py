@@ -144,3 +144,23 @@ def test_vector_rows_reproduce_single_env(env_id):
                 np.testing.assert_array_equal(o, info_v["final_obs"][i])
                 o, _ = e.reset()
             np.testing.assert_array_equal(o, obs_v[i])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_probe_reproduces_observations_and_leaves_the_episode_alone(env_id):
+    kw = {"sensor": safenav.env_class(env_id).default_config.sensor.__class__(
+        9, np.pi, 8.0, 0.0)} if env_id == "safenav/AUV2D-v0" else {}
+    env = gym.make(env_id, **kw)
+    obs, info = env.reset(seed=5)
+    for _ in range(3):
+        obs, _, _, _, info = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    base = env.unwrapped
+    before = base.state
+    states = np.stack([info["state"], info["state"] + 0.01])
+    p_obs, p_clear, p_h = base.probe(states)
+    np.testing.assert_array_equal(base.state, before)
+    assert p_h[0] == pytest.approx(info["h"]) and p_clear[0] == pytest.approx(info["clearance"])
+    if env_id != "safenav/Nav2D-v0":  # Nav2D's observation includes the last action
+        np.testing.assert_allclose(p_obs[0], obs, atol=1e-6)
+    obs2, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
+    assert np.all(np.isfinite(obs2))
