@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from importlib import import_module
 
-__all__ = ["MPCCBF", "REGISTRY", "CBFQPConfig", "CBFQPFilter", "FilterResult", "make"]
+__all__ = ["MPCCBF", "REGISTRY", "CBFQPConfig", "CBFQPFilter", "FilterResult", "MPCConfig", "make"]
 
 REGISTRY: dict[str, str] = {
     "nominal": "controllers.nominal:make_nominal",
@@ -35,7 +35,8 @@ def make(name: str, env, **config):
 
 
 _LAZY = {"CBFQPFilter": "controllers.cbf_qp", "CBFQPConfig": "controllers.cbf_qp",
-         "FilterResult": "controllers.cbf_qp", "MPCCBF": "controllers.mpc_cbf"}
+         "FilterResult": "controllers.cbf_qp", "MPCCBF": "controllers.mpc_cbf",
+         "MPCConfig": "controllers.mpc_cbf"}
 
 
 def __getattr__(name: str):

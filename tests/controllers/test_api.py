@@ -43,3 +43,10 @@ def test_filter_classes_are_exported_lazily():
 
     assert controllers.CBFQPFilter is controllers.cbf_qp.CBFQPFilter
     assert controllers.FilterResult is controllers.cbf_qp.FilterResult
+
+
+def test_mpc_classes_are_exported_lazily():
+    import controllers.mpc_cbf
+
+    assert controllers.MPCCBF is controllers.mpc_cbf.MPCCBF
+    assert controllers.MPCConfig is controllers.mpc_cbf.MPCConfig
