@@ -115,18 +115,24 @@ class ControlAffineModel(ABC):
     def xdot(self, x, u) -> np.ndarray:
         """``f(x) + g(x) u``, batched (evaluated componentwise, without forming ``g``)."""
         x = self._check_state(x)
-        u = np.asarray(u, dtype=float)
+        return self._xdot(x, np.asarray(u, dtype=float))
+
+    def _xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         xs = [x[..., i] for i in range(self.state_dim)]
         us = [u[..., j] for j in range(self.control_dim)]
-        rows = [fi + sum(gij * uj for gij, uj in zip(gi, us, strict=True))
-                for fi, gi in zip(self._f(xs, _NP), self._g(xs, _NP), strict=True)]
-        return np.stack(np.broadcast_arrays(*rows), axis=-1)
+        out = np.empty(np.broadcast_shapes(x.shape[:-1], u.shape[:-1]) + (self.state_dim,))
+        for i, (fi, gi) in enumerate(zip(self._f(xs, _NP), self._g(xs, _NP), strict=True)):
+            acc = fi
+            for gij, uj in zip(gi, us, strict=True):
+                acc = acc + gij * uj
+            out[..., i] = acc
+        return out
 
     def step(self, x, u) -> np.ndarray:
         """State after ``dt`` under constant ``u`` (RK4, ``substeps`` sub-intervals)."""
         x = self._check_state(x)
         u = np.asarray(u, dtype=float)
-        return _rk4(self.xdot, x, u, self.dt, self.substeps)
+        return _rk4(self._xdot, x, u, self.dt, self.substeps)
 
     def clip_control(self, u) -> np.ndarray:
         return np.clip(u, self.u_low, self.u_high)
