@@ -1,6 +1,9 @@
 # Two entry points a newcomer needs: `make demo` (the main comparison study) and
 # `make test` (the default test suite). Both create the virtual environment first.
 PY ?= python3
+# One BLAS thread per process: the studies and trainers parallelise over processes, and
+# threaded BLAS on short vectors was measured far slower on this 2-core machine.
+export OPENBLAS_NUM_THREADS ?= 1
 VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed

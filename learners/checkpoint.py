@@ -1,0 +1,294 @@
+"""Checkpoints: ``checkpoint.pt`` (everything, torch) and ``policy.npz`` (numpy-only policy).
+
+``checkpoint.pt`` holds the actor, both critics and their targets, every optimiser, the
+entropy temperature, the Stage-2 preconditioner state, the RNG states, the resolved
+config, the environment id and options, the observation and action spaces and the
+package versions. It loads with ``torch.load(weights_only=True)``. :func:`load_critic`
+turns it into a :class:`SafetyCritic` for the calibration study.
+
+``policy.npz`` is the deployment file: the Linear layers of the actor's deterministic path
+``obs -> relu(W x + b) ... -> tanh(W x + b)`` as ``layer{i}_weight`` (out, in) and
+``layer{i}_bias`` (float32), and ``metadata``, a JSON string (env id and options, spaces,
+method, seed, config, versions, the producing command). ``controllers.policy`` runs it with
+numpy alone.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+from importlib import metadata as importlib_metadata
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from learners.config import TrainConfig
+from learners.networks import Actor, TwinQ
+
+if TYPE_CHECKING:
+    from learners.trainer import Trainer
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "POLICY_FORMAT",
+    "SafetyCritic",
+    "certificate",
+    "check_env_spaces",
+    "export_policy",
+    "load_checkpoint",
+    "load_critic",
+    "load_replay",
+    "package_versions",
+    "pretrained",
+    "save_checkpoint",
+    "space_dict",
+]
+
+CHECKPOINT_FORMAT = "safenav.learners.checkpoint/1"
+POLICY_FORMAT = "safenav.learners.policy/1"
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("safenav", "torch", "numpy", "gymnasium", "cvxpy", "clarabel", "scipy"):
+        try:
+            out[name] = importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def space_dict(space) -> dict[str, Any]:
+    """A Box space as JSON-able data (shape, low, high, dtype)."""
+    return {
+        "shape": [int(s) for s in space.shape],
+        "low": np.asarray(space.low).tolist(),
+        "high": np.asarray(space.high).tolist(),
+        "dtype": str(space.dtype),
+    }
+
+
+def _env_id(trainer: Trainer) -> str:
+    return trainer.cfg.env_id
+
+
+def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) -> Path:
+    """Write everything needed to resume ``trainer`` or to evaluate its critics.
+
+    ``replay=True`` also writes the replay data to ``replay.npz`` beside it (needed by
+    :meth:`Trainer.resume`; ~40 MB per 200k transitions on Nav2D).
+    """
+    path = Path(path)
+    t = trainer
+    bitgen = t.rng.bit_generator.state
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "config": t.cfg.to_dict(),
+        "env_id": _env_id(t),
+        "env_kwargs": dict(t.cfg.env_kwargs),
+        "observation_space": space_dict(t.env.single_observation_space),
+        "action_space": space_dict(t.env.single_action_space),
+        "alpha0": t.alpha0,
+        "beta0": t.beta0,
+        "actor": t.actor.state_dict(),
+        "q1": t.q1.state_dict(),
+        "q1_targ": t.q1_targ.state_dict(),
+        "q2": None if t.q2 is None else t.q2.state_dict(),
+        "q2_targ": None if t.q2_targ is None else t.q2_targ.state_dict(),
+        "actor_opt": t.actor_opt.state_dict(),
+        "q1_opt": t.q1_opt.state_dict(),
+        "q2_opt": None if t.q2_opt is None else t.q2_opt.state_dict(),
+        "alpha_opt": t.alpha_opt.state_dict(),
+        "log_alpha": t.log_alpha.detach().clone(),
+        "rms_v": torch.from_numpy(t.rms_v.copy()),
+        "rms_t": t.rms_t,
+        "env_step": t.env_step,
+        "updates": t.updates,
+        "phase_index": t.phase_index,
+        "n_episodes": t.n_episodes,
+        "stage2_warm": t.stage2_warm,
+        "replay_pos": t.buffer.pos,
+        "replay_size": t.buffer.size,
+        "credit": t._credit,
+        "recent_episodes": [[float(x) for x in e] for e in t._episodes],
+        "torch_generator": t.gen.get_state(),
+        "numpy_generator": json.dumps(bitgen),
+        "versions": package_versions(),
+        "command": t.command,
+    }
+    if replay:
+        rtmp = path.with_name("replay.tmp.npz")
+        np.savez(rtmp, **{k: np.asarray(v) for k, v in t.buffer.state_dict().items()})
+        rtmp.replace(path.with_name("replay.npz"))
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_replay(buffer, path: str | Path) -> None:
+    """Fill ``buffer`` from a ``replay.npz`` written by :func:`save_checkpoint`."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no replay data at {path}; resuming needs the replay.npz "
+            "that intermediate checkpoints write"
+        )
+    with np.load(path, allow_pickle=False) as d:
+        buffer.load_state_dict({k: d[k] for k in d.files})
+
+
+def load_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The raw checkpoint dictionary (``weights_only`` loading: no code is unpickled)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoint.pt"
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint")
+    return state
+
+
+def export_policy(trainer: Trainer, path: str | Path, command: str | None = None) -> Path:
+    """Write the numpy deployment file ``policy.npz`` (module docstring)."""
+    path = Path(path)
+    t = trainer
+    layers = t.actor.deterministic_layers()
+    arrays: dict[str, np.ndarray] = {}
+    for i, lin in enumerate(layers):
+        arrays[f"layer{i}_weight"] = lin.weight.detach().numpy().astype(np.float32)
+        arrays[f"layer{i}_bias"] = lin.bias.detach().numpy().astype(np.float32)
+    meta = {
+        "format": POLICY_FORMAT,
+        "env_id": _env_id(t),
+        "env_kwargs": dict(t.cfg.env_kwargs),
+        "observation_space": space_dict(t.env.single_observation_space),
+        "action_space": space_dict(t.env.single_action_space),
+        "method": t.cfg.method,
+        "seed": t.cfg.seed,
+        "config": t.cfg.to_dict(),
+        "versions": package_versions(),
+        "command": command if command is not None else " ".join(sys.argv),
+        "n_layers": len(layers),
+        "activation": Actor.activation,
+        "output": "tanh",
+        "env_steps": t.env_step,
+    }
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
+    tmp.replace(path)
+    return path
+
+
+class SafetyCritic:
+    """The trained safety critic of a checkpoint and the actor it certifies.
+
+    ``certificate(obs) = (1 - gamma) V1(obs)``, with ``V1(s) = min_k Q1_k(s, a)`` at the
+    action the critic was trained for (``v1_target_action``): the mean of ``min_k Q1_k``
+    over ``n_samples`` draws ``a ~ pi(s)`` ("sample", from a fixed-seed generator, so the
+    estimate is deterministic), or ``a = tanh(mean(s))`` ("mean"). Values are returned as
+    estimated, not clipped to (0, 1]: a calibration study should see the critic's errors.
+    """
+
+    def __init__(self, state: dict[str, Any]) -> None:
+        self.config = TrainConfig.from_dict(state["config"])
+        obs_dim = state["observation_space"]["shape"][0]
+        act_dim = state["action_space"]["shape"][0]
+        gen = torch.Generator().manual_seed(0)
+        self.actor = Actor(obs_dim, act_dim, self.config.actor_hidden, gen)
+        self.actor.load_state_dict(state["actor"])
+        self.q1 = TwinQ(obs_dim, act_dim, self.config.critic_hidden, gen)
+        self.q1.load_state_dict(state["q1"])
+        self.actor.eval()
+        self.q1.eval()
+        self.gamma = self.config.gamma
+        self.observation_space = state["observation_space"]
+        self.env_id = state["env_id"]
+
+    def value(self, obs, action: str | None = None, n_samples: int = 32) -> np.ndarray:
+        """``V1(obs)`` for a batch ``(B, obs_dim)`` (or one observation)."""
+        mode = action or self.config.v1_target_action
+        if mode not in ("sample", "mean"):
+            raise ValueError(f"action must be 'sample' or 'mean', got {mode!r}")
+        o = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        single = o.ndim == 1
+        o = o.reshape(-1, self.observation_space["shape"][0])
+        with torch.no_grad():
+            if mode == "mean":
+                v = self.q1(o, self.actor.act_mean(o)).min(0).values
+            else:
+                gen = torch.Generator().manual_seed(0)
+                rep = o.repeat_interleave(n_samples, 0)
+                noise = torch.randn(
+                    len(rep), self.actor.mean.out_features, generator=gen, dtype=torch.float64
+                )
+                a, _ = self.actor.sample(rep, noise)
+                v = self.q1(rep, a).min(0).values.reshape(-1, n_samples).mean(1)
+        v = v.numpy().astype(np.float64)
+        return v[0] if single else v
+
+    def certificate(self, obs, action: str | None = None, n_samples: int = 32) -> np.ndarray:
+        """``c(obs) = (1 - gamma) V1(obs)``, nominally in (0, 1]."""
+        return (1.0 - self.gamma) * self.value(obs, action, n_samples)
+
+
+def check_env_spaces(state: dict[str, Any], env) -> None:
+    """Raise ``ValueError`` naming the first difference between the checkpoint's spaces and
+    ``env``'s (single-environment ``observation_space`` / ``action_space``)."""
+    spec = getattr(env, "spec", None)
+    name = spec.id if spec is not None and getattr(spec, "id", None) else type(env).__name__
+    for kind, space in (("observation", env.observation_space), ("action", env.action_space)):
+        want = state[f"{kind}_space"]
+        if tuple(space.shape) != tuple(want["shape"]):
+            raise ValueError(
+                f"checkpoint expects {kind} shape {tuple(want['shape'])}, env {name} has "
+                f"{tuple(space.shape)}"
+            )
+        for bound in ("low", "high"):
+            w = np.asarray(want[bound], dtype=np.float64)
+            h = np.asarray(getattr(space, bound), dtype=np.float64)
+            if not np.allclose(w, h, rtol=1e-6, atol=1e-6, equal_nan=True):
+                raise ValueError(
+                    f"checkpoint expects {kind} {bound} {w.tolist()}, env {name} has {h.tolist()}"
+                )
+
+
+def load_critic(path: str | Path, env=None) -> SafetyCritic:
+    """The :class:`SafetyCritic` of a ``checkpoint.pt`` (or of a run directory); with
+    ``env``, first check that its spaces are the checkpoint's (``ValueError`` otherwise)."""
+    state = load_checkpoint(path)
+    if env is not None:
+        check_env_spaces(state, env)
+    return SafetyCritic(state)
+
+
+def certificate(source: str | Path | SafetyCritic, obs, **kwargs) -> np.ndarray:
+    """``c(obs) = (1 - gamma) V1(obs)`` from a checkpoint path or a :class:`SafetyCritic`."""
+    critic = source if isinstance(source, SafetyCritic) else load_critic(source)
+    return critic.certificate(obs, **kwargs)
+
+
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+"""Shipped run directories: ``pretrained/<env id with '/' as '__'>/<method>/``."""
+
+
+def pretrained(env_id: str, method: str) -> Path:
+    """The shipped run directory (``policy.npz``, ``checkpoint.pt``) for ``env_id``/``method``.
+
+    Raises:
+        FileNotFoundError: naming the command that trains the missing policy.
+    """
+    from learners.config import METHODS
+
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; known: {METHODS}")
+    d = PRETRAINED_DIR / env_id.replace("/", "__") / method
+    if not (d / "policy.npz").is_file():
+        raise FileNotFoundError(
+            f"no pretrained {method} policy for {env_id} (looked in {d}); train one with "
+            f"`python -m learners.train --env {env_id} --method {method} --seed 0 --out {d}`"
+        )
+    return d

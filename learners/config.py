@@ -1,0 +1,209 @@
+"""Training configuration: one frozen dataclass for every method.
+
+The five methods are configurations of one trainer (:mod:`learners.trainer`), not copies
+of it:
+
+=================  ==========================================================================
+``cac``            Stage 1 (actor on the safety objective J1) then Stage 2 (task critic,
+                   actor stepped along Eq. (3)'s restricted direction).
+``safety_only``    Stage 1 only.
+``goal_only``      Plain SAC on the task reward (``task_reward``).
+``balanced``       Plain SAC on the naive mix ``w r1 + (1 - w) r_task``, ``w = mix_weight``.
+``unrestricted``   Stage 1 then Stage 2 stepping along the plain task gradient (the same
+                   optimiser and step size as ``cac``: only the restriction differs).
+=================  ==========================================================================
+
+Every method trains the safety critic Q1 on ``r1`` alone, so every checkpoint carries a
+certificate ``c(s) = (1 - gamma) V1(s)`` of its own policy for the calibration study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["METHODS", "TrainConfig"]
+
+METHODS = ("cac", "safety_only", "goal_only", "balanced", "unrestricted")
+TWO_STAGE = ("cac", "unrestricted")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on; written beside every result."""
+
+    env_id: str = "safenav/Nav2D-v0"
+    """Registered gymnasium id of the environment."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Options passed to the environment (e.g. max_steps, alpha0); the reward option is ignored."""
+    method: str = "cac"
+    """One of cac, safety_only, goal_only, balanced, unrestricted."""
+    seed: int = 0
+    """Seeds torch (through generators), numpy and the environments."""
+    steps: int = 200_000
+    """Environment steps in total (all stages, all parallel environments)."""
+    stage1_fraction: float = 0.5
+    """Two-stage methods: the fraction of `steps` spent in Stage 1."""
+    num_envs: int = 8
+    """Parallel environments in the batched collector."""
+    updates_per_step: float = 2.0
+    """Gradient updates per batched environment step (UTD ratio = this / num_envs)."""
+    batch_size: int = 256
+    """Minibatch size of every update."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (capped at `steps`; preallocated)."""
+    learning_starts: int = 5_000
+    """Uniform-random actions for the first this many environment steps of the first stage."""
+    gamma: float = 0.99
+    """Discount of every critic; the certificate lives in (0, 1] as (1 - gamma) V1."""
+    tau: float = 0.005
+    """Polyak factor of the target critics."""
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the tanh-Gaussian actor (the paper: 2 x 256)."""
+    critic_hidden: tuple[int, ...] = (256, 256, 256)
+    """Hidden layer widths of each twin critic (the paper: 3 x 256)."""
+    actor_lr: float = 3e-4
+    """Adam step size of the actor in single-stage training and in Stage 1."""
+    critic_lr: float = 3e-4
+    """Adam step size of the critics."""
+    alpha_lr: float = 3e-4
+    """Adam step size of the entropy temperature log(alpha)."""
+    init_alpha: float = 0.2
+    """Initial entropy temperature."""
+    target_entropy: float | None = None
+    """Entropy target of the temperature tuning; None means -(action dimension)."""
+    v1_target_action: str = "sample"
+    """Action a' in Q1's target: 'sample' (a' ~ pi, V1 of the trained policy) or 'mean'."""
+    task_reward: str = "clf"
+    """Task reward of Q2: 'clf' (Eq. 2, r2) or 'dense' (r_dense)."""
+    mix_weight: float = 0.5
+    """balanced: the weight w of r1 in w * r1 + (1 - w) * r_task."""
+    delta: float = 0.0
+    """Stage 2: the enhancement cos(step, g1) >= delta in the step's metric; 0 is Eq. (3)."""
+    stage2_step: str = "rmsprop"
+    """Stage-2 actor step: 'rmsprop' (Eq. (3) in a diagonal RMSprop metric) or 'sgd'."""
+    stage2_lr: float = 3e-4
+    """Stage-2 actor step size (theta += lr * step)."""
+    rmsprop_decay: float = 0.99
+    """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
+    rmsprop_eps: float = 1e-8
+    """Stage 2, rmsprop: epsilon in the preconditioner 1 / (sqrt(v) + eps)."""
+    stage2_critic_warmup: int = 1_000
+    """Stage 2: task-critic updates on Stage-1 data before the first actor step."""
+    train_safety_critic: bool = True
+    """Single-stage methods: also train Q1 on r1 (for their certificate; the actor ignores it)."""
+    log_window: int = 100
+    """Episodes in the moving success / collision / return statistics of the log."""
+    torch_threads: int = 1
+    """torch.set_num_threads for the run (2-core machine: leave a core to the rest)."""
+    checkpoint_every: int = 0
+    """Environment steps between intermediate checkpoints (with replay data, for resuming)."""
+    save_replay: bool = False
+    """Also write the replay data (replay.npz) beside the final checkpoint."""
+
+    def __post_init__(self) -> None:
+        def fail(name: str, what: str) -> None:
+            raise ValueError(f"TrainConfig.{name} {what}; got {getattr(self, name)!r}")
+
+        if not isinstance(self.env_id, str) or not self.env_id:
+            fail("env_id", "must be a non-empty gymnasium id")
+        if not isinstance(self.env_kwargs, dict):
+            fail("env_kwargs", "must be a dict of environment options")
+        if self.method not in METHODS:
+            fail("method", f"must be one of {METHODS}")
+        for name in (
+            "seed",
+            "steps",
+            "num_envs",
+            "batch_size",
+            "buffer_size",
+            "learning_starts",
+            "stage2_critic_warmup",
+            "log_window",
+            "torch_threads",
+            "checkpoint_every",
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                fail(name, "must be an integer")
+        for name in (
+            "steps",
+            "num_envs",
+            "batch_size",
+            "buffer_size",
+            "log_window",
+            "torch_threads",
+        ):
+            if getattr(self, name) < 1:
+                fail(name, "must be >= 1")
+        for name in ("seed", "learning_starts", "stage2_critic_warmup", "checkpoint_every"):
+            if getattr(self, name) < 0:
+                fail(name, "must be >= 0")
+        if not 0.0 < self.stage1_fraction < 1.0:
+            fail("stage1_fraction", "must lie in (0, 1)")
+        if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):
+            fail("updates_per_step", "must be a positive number")
+        if not 0.0 < self.gamma < 1.0:
+            fail("gamma", "must lie in (0, 1) (the certificate is (1 - gamma) V1)")
+        if not 0.0 < self.tau <= 1.0:
+            fail("tau", "must lie in (0, 1]")
+        for name in ("actor_hidden", "critic_hidden"):
+            v = getattr(self, name)
+            if not (
+                isinstance(v, tuple)
+                and v
+                and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in v)
+            ):
+                fail(name, "must be a non-empty tuple of positive integers")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "stage2_lr", "init_alpha", "rmsprop_eps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                fail(name, "must be a positive number")
+        if self.target_entropy is not None and not math.isfinite(self.target_entropy):
+            fail("target_entropy", "must be None or a finite number")
+        if self.v1_target_action not in ("sample", "mean"):
+            fail("v1_target_action", "must be 'sample' or 'mean'")
+        if self.task_reward not in ("clf", "dense"):
+            fail("task_reward", "must be 'clf' (Eq. 2) or 'dense'")
+        if not 0.0 <= self.mix_weight <= 1.0:
+            fail("mix_weight", "must lie in [0, 1]")
+        if not 0.0 <= self.delta < 1.0:
+            fail("delta", "must lie in [0, 1) (cos(step, g1) >= delta; negative never acts)")
+        if self.stage2_step not in ("rmsprop", "sgd"):
+            fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
+        if not 0.0 <= self.rmsprop_decay < 1.0:
+            fail("rmsprop_decay", "must lie in [0, 1)")
+
+    # -- derived quantities ----------------------------------------------------------------
+    @property
+    def two_stage(self) -> bool:
+        return self.method in TWO_STAGE
+
+    def stage_steps(self) -> list[tuple[str, int]]:
+        """The run's phases as ``(phase, env steps)``; phases: stage1, stage2, single."""
+        if self.method == "safety_only":
+            return [("stage1", self.steps)]
+        if self.method in ("goal_only", "balanced"):
+            return [("single", self.steps)]
+        s1 = round(self.steps * self.stage1_fraction)
+        return [("stage1", s1), ("stage2", self.steps - s1)]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["actor_hidden"] = list(self.actor_hidden)
+        d["critic_hidden"] = list(self.critic_hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig field(s) {unknown}")
+        d = dict(d)
+        for name in ("actor_hidden", "critic_hidden"):
+            if name in d:
+                d[name] = tuple(d[name])
+        return cls(**d)

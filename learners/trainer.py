@@ -1,0 +1,619 @@
+"""One SAC-based trainer for CAC (Xie et al., ICRA 2025) and its baselines.
+
+Critics (DESIGN.md §1):
+
+- **Safety critic** ``Q1`` — trained on ``r1`` alone, without entropy in its target::
+
+      y1 = r1 + gamma * V1'(s')        V1'(s') = min_k Q1_targ_k(s', a'),
+                                       a' ~ pi(s')   (v1_target_action = "sample"), or
+                                       a' = tanh(mean(s'))        ("mean")
+      collision (absorbing, unsafe):   y1 = r1                   (every future r1 is 0)
+      goal (absorbing, safe):          y1 = r1 + gamma / (1 - gamma)   (every future r1 is 1)
+      time-limit truncation:           bootstrap from s' as usual (not terminal)
+
+  so that ``V1 in (0, 1/(1-gamma)]`` and the certificate ``c(s) = (1 - gamma) V1(s)`` is in
+  (0, 1]. The default ``"sample"`` makes V1 the value of the stochastic policy being trained
+  (the J1 whose gradient Stage 2 protects); ``"mean"`` makes it the value of the deployed
+  deterministic policy.
+- **Task critic** ``Q2`` — soft (SAC) critic on the task reward: ``r2`` (Eq. 2,
+  ``task_reward = "clf"``) or ``r_dense``; for ``balanced`` on ``w r1 + (1 - w) r_task``.
+  Absorbing ends: the robot stays at its final state forever, where Eq. (2) pays
+  ``-beta0 l(s_T)`` per step, so the bootstrap is ``V_T = -beta0 l(s_T) / (1 - gamma)``;
+  for ``r_dense`` the future is 0 (``V_T = 0``); a mix bootstraps with the mix of the two
+  terminal values. No entropy accrues after an absorbing end. Truncation bootstraps.
+
+Actor:
+
+- Stage 1 (and single-stage SAC): Adam on ``alpha log pi - min Q`` (Q1 in Stage 1; Q2 for
+  goal_only / balanced); entropy is in the actor's loss only, never in Q1's target.
+- Stage 2: per update, on one minibatch and one reparameterisation sample,
+  ``g1 = grad_theta E[min Q1(s, pi(s))]`` (no entropy) and
+  ``g2 = grad_theta E[min Q2(s, pi(s)) - alpha log pi]``; the step is Eq. (3)'s ``e``
+  (``sgd``: ``theta += lr e``) or Eq. (3) in the RMSprop metric ``P = 1/(sqrt(v) + eps)``
+  with ``v`` the running mean of ``g2^2`` (``rmsprop``: ``theta += lr P^{1/2} z``), so that
+  ``(theta_new - theta_old) . g1 >= 0``; that inner product is measured on the parameters
+  actually written and logged every update. ``unrestricted`` takes the same step with
+  ``e = g2``. Stage 2 starts from Stage 1's actor, critics, temperature and replay data,
+  keeps training Q1 on ``r1`` (Algorithm 1, line 15) and never takes random actions.
+
+The environment is any batched env with the ``safenav.make_vec`` interface (same-step
+autoreset, ``info`` arrays ``r1, r2, r_dense, l, outcome, final_obs``, ``alpha0``,
+``beta0``, ``single_observation_space``, ``single_action_space``).
+
+The log (``log.csv``) has one row per gradient update; an empty cell means "not computed
+in this update". Columns: ``q1_loss``/``q2_loss`` and ``q1_mean``/``q2_mean`` (TD loss and
+mean Q of each critic on the batch), ``certificate_mean`` (``(1 - gamma)`` times
+``q1_mean``), ``actor_loss`` (the minimised objective; ``-J2`` in Stage 2), ``alpha``,
+``alpha_loss``, ``entropy`` (batch mean of ``-log pi``), and in Stage 2: ``cos_g1_g2``,
+``cos_step_g1`` and ``step_dot_g1`` (of the parameter delta actually applied),
+``norm_ratio`` (``||e|| / ||g2||``, in the preconditioned metric for rmsprop; 1 for
+unrestricted), ``active`` (the constraint binds; for unrestricted: would bind) and
+``restricted_status``. Episode columns are over the last ``log_window`` finished
+episodes: ``ep_return_r1``, ``ep_return_r2``, ``ep_return_dense``, ``ep_length``,
+``success_rate``, ``collision_rate``, ``timeout_rate``. No wall-clock column: two seeded
+runs give byte-identical logs; timings go to ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+import safenav
+from learners.buffer import Batch, ReplayBuffer
+from learners.config import TrainConfig
+from learners.networks import Actor, TwinQ, flat_grad
+from learners.restricted import dot, norm, preconditioned_restricted_step, restricted_direction
+from safenav import OUTCOME_CODES
+
+__all__ = ["LOG_COLUMNS", "Trainer"]
+
+_SUCCESS, _COLLISION, _TIMEOUT = (OUTCOME_CODES[k] for k in ("success", "collision", "timeout"))
+
+LOG_COLUMNS = (
+    "update",
+    "env_step",
+    "stage",
+    "q1_loss",
+    "q2_loss",
+    "actor_loss",
+    "alpha",
+    "alpha_loss",
+    "entropy",
+    "q1_mean",
+    "q2_mean",
+    "certificate_mean",
+    "cos_g1_g2",
+    "cos_step_g1",
+    "norm_ratio",
+    "active",
+    "step_dot_g1",
+    "restricted_status",
+    "episodes",
+    "ep_return_r1",
+    "ep_return_r2",
+    "ep_return_dense",
+    "ep_length",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+)
+
+
+class Trainer:
+    """Trains one configuration; see the module docstring for the mathematics."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        out_dir: str | Path | None = None,
+        *,
+        env: Any | None = None,
+        progress: bool = True,
+        command: str | None = None,
+    ) -> None:
+        self.cfg = cfg = config
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.progress = progress
+        self.command = command
+        torch.set_num_threads(cfg.torch_threads)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        if env is None:
+            kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "reward"}
+            env = safenav.make_vec(cfg.env_id, cfg.num_envs, **kwargs)
+        if env.num_envs != cfg.num_envs:
+            raise ValueError(f"env has {env.num_envs} rows, TrainConfig.num_envs is {cfg.num_envs}")
+        self.env = env
+        obs_space, act_space = env.single_observation_space, env.single_action_space
+        if len(obs_space.shape) != 1 or len(act_space.shape) != 1:
+            raise ValueError("the trainer needs flat (1-D) observation and action spaces")
+        if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
+            raise ValueError("the trainer needs normalised actions in [-1, 1]^k")
+        self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+        self.alpha0, self.beta0 = float(env.alpha0), float(env.beta0)
+
+        self.actor = Actor(self.obs_dim, self.act_dim, cfg.actor_hidden, self.gen)
+        self.actor_params = list(self.actor.parameters())
+        self.q1, self.q1_targ = self._critic_pair()
+        needs_q2 = cfg.method != "safety_only"
+        self.q2, self.q2_targ = self._critic_pair() if needs_q2 else (None, None)
+        self.train_q1 = (
+            cfg.method in ("cac", "unrestricted", "safety_only") or cfg.train_safety_critic
+        )
+        self.actor_opt = torch.optim.Adam(self.actor_params, lr=cfg.actor_lr)
+        self.q1_opt = torch.optim.Adam(self.q1.parameters(), lr=cfg.critic_lr)
+        self.q2_opt = (
+            None if self.q2 is None else torch.optim.Adam(self.q2.parameters(), lr=cfg.critic_lr)
+        )
+        self.log_alpha = torch.tensor(math.log(cfg.init_alpha), requires_grad=True)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.target_entropy = (
+            -float(self.act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
+        )
+        n_actor = sum(p.numel() for p in self.actor_params)
+        self.rms_v = np.zeros(n_actor)  # Stage-2 RMSprop second moment of g2
+        self.rms_t = 0
+        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps), self.obs_dim, self.act_dim)
+
+        self.env_step = 0
+        self.updates = 0
+        self.phase_index = 0
+        self._credit = 0.0
+        self._episodes: collections.deque = collections.deque(maxlen=cfg.log_window)
+        self.n_episodes = 0
+        self._ep = {k: np.zeros(cfg.num_envs) for k in ("r1", "r2", "r_dense", "len")}
+        self._obs: np.ndarray | None = None
+        self.stage2_warm = False
+        self.timing = {"collect_s": 0.0, "update_s": 0.0, "solve_s": 0.0}
+
+    def _critic_pair(self) -> tuple[TwinQ, TwinQ]:
+        q = TwinQ(self.obs_dim, self.act_dim, self.cfg.critic_hidden, self.gen)
+        q_targ = TwinQ(self.obs_dim, self.act_dim, self.cfg.critic_hidden, self.gen)
+        q_targ.load_state_dict(q.state_dict())
+        q_targ.requires_grad_(False)
+        return q, q_targ
+
+    # -- acting -----------------------------------------------------------------------------
+    def _noise(self, n: int) -> torch.Tensor:
+        return torch.randn(n, self.act_dim, generator=self.gen, dtype=torch.float64)
+
+    @property
+    def alpha(self) -> float:
+        return self.log_alpha.detach().exp().item()
+
+    def policy_action(self, obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            a, _ = self.actor.sample(torch.from_numpy(obs), self._noise(len(obs)))
+        return a.numpy().astype(np.float32)
+
+    # -- collection ---------------------------------------------------------------------------
+    def collect(self, random_actions: bool) -> None:
+        """One batched environment step into the replay buffer, with episode statistics."""
+        t0 = time.perf_counter()
+        if self._obs is None:
+            self._obs, _ = self.env.reset(seed=self.cfg.seed)
+        obs = self._obs
+        if random_actions:
+            act = self.rng.uniform(-1.0, 1.0, size=(self.cfg.num_envs, self.act_dim))
+            act = act.astype(np.float32)
+        else:
+            act = self.policy_action(obs)
+        next_obs, _, terminated, truncated, info = self.env.step(act)
+        terminated, truncated = np.asarray(terminated, bool), np.asarray(truncated, bool)
+        done = terminated | truncated
+        outcome = np.asarray(info["outcome"])
+        collision = terminated & (outcome == _COLLISION)
+        goal = terminated & (outcome == _SUCCESS)
+        if np.any(terminated & ~(collision | goal)):
+            raise RuntimeError(
+                "an episode terminated without a collision or a goal; the "
+                "critics' episode-end semantics would be undefined"
+            )
+        real_next = (
+            np.where(done[:, None], info["final_obs"], next_obs) if np.any(done) else next_obs
+        )
+        self.buffer.add(
+            obs=obs,
+            action=act,
+            next_obs=real_next,
+            r1=info["r1"],
+            r2=info["r2"],
+            r_dense=info["r_dense"],
+            collision=collision,
+            goal=goal,
+            truncated=truncated & ~terminated,
+            l_next=info["l"],
+        )
+        ep = self._ep
+        ep["r1"] += info["r1"]
+        ep["r2"] += info["r2"]
+        ep["r_dense"] += info["r_dense"]
+        ep["len"] += 1
+        for i in np.flatnonzero(done):
+            self._episodes.append(
+                (int(outcome[i]), ep["r1"][i], ep["r2"][i], ep["r_dense"][i], ep["len"][i])
+            )
+            self.n_episodes += 1
+            for v in ep.values():
+                v[i] = 0.0
+        self._obs = next_obs
+        self.env_step += self.cfg.num_envs
+        self.timing["collect_s"] += time.perf_counter() - t0
+
+    def episode_stats(self) -> dict[str, float]:
+        if not self._episodes:
+            nan = math.nan
+            return {
+                "ep_return_r1": nan,
+                "ep_return_r2": nan,
+                "ep_return_dense": nan,
+                "ep_length": nan,
+                "success_rate": nan,
+                "collision_rate": nan,
+                "timeout_rate": nan,
+            }
+        e = np.array(self._episodes, dtype=float)
+        return {
+            "ep_return_r1": e[:, 1].mean(),
+            "ep_return_r2": e[:, 2].mean(),
+            "ep_return_dense": e[:, 3].mean(),
+            "ep_length": e[:, 4].mean(),
+            "success_rate": float(np.mean(e[:, 0] == _SUCCESS)),
+            "collision_rate": float(np.mean(e[:, 0] == _COLLISION)),
+            "timeout_rate": float(np.mean(e[:, 0] == _TIMEOUT)),
+        }
+
+    # -- targets --------------------------------------------------------------------------------
+    def _tensors(self, b: Batch) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(v) for k, v in b._asdict().items()}
+
+    def task_reward_and_terminal(self, t: dict[str, torch.Tensor]):
+        """The task critic's reward and its value at an absorbing end (module docstring)."""
+        g = self.cfg.gamma
+        if self.cfg.task_reward == "clf":
+            r, v_end = t["r2"], -self.beta0 * t["l_next"] / (1.0 - g)
+        else:
+            r, v_end = t["r_dense"], torch.zeros_like(t["r_dense"])
+        if self.cfg.method == "balanced":
+            w = self.cfg.mix_weight
+            v1_end = torch.where(t["goal"], 1.0 / (1.0 - g), 0.0)
+            r, v_end = w * t["r1"] + (1.0 - w) * r, w * v1_end + (1.0 - w) * v_end
+        return r, v_end
+
+    def targets(self, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor | None, ...]:
+        """``(y1, y2)`` for the safety and task critics (None where not trained)."""
+        g = self.cfg.gamma
+        y1 = y2 = None
+        with torch.no_grad():
+            a_next, logp_next = self.actor.sample(t["next_obs"], self._noise(len(t["r1"])))
+            if self.train_q1:
+                a1 = (
+                    self.actor.act_mean(t["next_obs"])
+                    if self.cfg.v1_target_action == "mean"
+                    else a_next
+                )
+                v1_next = self.q1_targ(t["next_obs"], a1).min(0).values
+                v1_end = torch.where(t["goal"], 1.0 / (1.0 - g), 0.0)
+                absorbing = t["goal"] | t["collision"]
+                y1 = t["r1"] + g * torch.where(absorbing, v1_end, v1_next)
+            if self.q2 is not None and self._q2_active():
+                soft = self.q2_targ(t["next_obs"], a_next).min(
+                    0
+                ).values - self.alpha * logp_next.to(torch.float32)
+                r, v_end = self.task_reward_and_terminal(t)
+                absorbing = t["goal"] | t["collision"]
+                y2 = r + g * torch.where(absorbing, v_end.to(torch.float32), soft)
+        return y1, y2
+
+    def _q2_active(self) -> bool:
+        return self.phase in ("stage2", "single")
+
+    # -- updates ----------------------------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        return self.cfg.stage_steps()[self.phase_index][0]
+
+    def _critic_step(self, q: TwinQ, opt, t, y) -> tuple[float, float]:
+        qs = q(t["obs"], t["action"])
+        loss = 0.5 * ((qs - y.unsqueeze(0)) ** 2).sum(0).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return loss.item(), qs.detach().mean().item()
+
+    def _polyak(self, q: TwinQ, q_targ: TwinQ) -> None:
+        with torch.no_grad():
+            torch._foreach_lerp_(list(q_targ.parameters()), list(q.parameters()), self.cfg.tau)
+
+    def update(self, actor: bool = True) -> dict[str, Any]:
+        """One gradient update of the critics and (unless ``actor=False``) the actor."""
+        t0 = time.perf_counter()
+        t = self._tensors(self.buffer.sample(self.cfg.batch_size, self.rng))
+        row: dict[str, Any] = {}
+        y1, y2 = self.targets(t)
+        if y1 is not None:
+            row["q1_loss"], row["q1_mean"] = self._critic_step(self.q1, self.q1_opt, t, y1)
+            row["certificate_mean"] = (1.0 - self.cfg.gamma) * row["q1_mean"]
+        if y2 is not None:
+            row["q2_loss"], row["q2_mean"] = self._critic_step(self.q2, self.q2_opt, t, y2)
+        if actor:
+            if self.phase == "stage2":
+                row.update(self._stage2_actor(t))
+            else:
+                row.update(self._adam_actor(t))
+        if y1 is not None:
+            self._polyak(self.q1, self.q1_targ)
+        if y2 is not None:
+            self._polyak(self.q2, self.q2_targ)
+        self.updates += 1
+        self.timing["update_s"] += time.perf_counter() - t0
+        return row
+
+    def _alpha_step(self, logp: torch.Tensor) -> float:
+        loss = -(self.log_alpha * (logp.detach() + self.target_entropy)).mean()
+        self.alpha_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.alpha_opt.step()
+        return loss.item()
+
+    def _adam_actor(self, t) -> dict[str, Any]:
+        """SAC actor step on Q1 (Stage 1) or Q2 (single-stage)."""
+        q = self.q1 if self.phase == "stage1" else self.q2
+        a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
+        qmin = q(t["obs"], a).min(0).values.to(torch.float64)
+        loss = (self.alpha * logp - qmin).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_opt.step()
+        return {
+            "actor_loss": loss.item(),
+            "entropy": -logp.detach().mean().item(),
+            "alpha_loss": self._alpha_step(logp),
+            "alpha": self.alpha,
+        }
+
+    def _stage2_actor(self, t) -> dict[str, Any]:
+        """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring)."""
+        cfg = self.cfg
+        a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
+        j1 = self.q1(t["obs"], a).min(0).values.to(torch.float64).mean()
+        j2 = (self.q2(t["obs"], a).min(0).values.to(torch.float64) - self.alpha * logp).mean()
+        g1 = flat_grad(j1, self.actor_params, retain_graph=True).numpy()
+        g2 = flat_grad(j2, self.actor_params, retain_graph=False).numpy()
+        # autograd.grad leaves the critics' .grad untouched: this step moves the actor only.
+        ts = time.perf_counter()
+        precond = None
+        if cfg.stage2_step == "rmsprop":
+            self.rms_t += 1
+            self.rms_v *= cfg.rmsprop_decay
+            self.rms_v += (1.0 - cfg.rmsprop_decay) * g2 * g2
+            v_hat = self.rms_v / (1.0 - cfg.rmsprop_decay**self.rms_t)
+            precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
+        if cfg.method == "cac":
+            if precond is None:
+                res = restricted_direction(g1, g2, cfg.delta, on_failure="closed_form")
+                step = res.e
+            else:
+                out = preconditioned_restricted_step(
+                    g1, g2, precond, cfg.delta, on_failure="closed_form"
+                )
+                step, res = out.step, out.restricted
+            active, status, ratio = res.active, res.status, res.norm_ratio
+        else:  # unrestricted: the same optimiser along the plain task gradient
+            step = g2 if precond is None else precond * g2
+            s = np.ones_like(g2) if precond is None else np.sqrt(precond)
+            h1, h2 = s * g1, s * g2  # would the restriction bind, in the step's metric?
+            c12 = dot(h1, h2) / max(norm(h1) * norm(h2), 1e-300)
+            active, status, ratio = c12 < cfg.delta, "unrestricted", 1.0
+        self.timing["solve_s"] += time.perf_counter() - ts
+        with torch.no_grad():
+            theta_old = parameters_to_vector(self.actor_params)
+            vector_to_parameters(
+                theta_old + cfg.stage2_lr * torch.from_numpy(step), self.actor_params
+            )
+            applied = (parameters_to_vector(self.actor_params) - theta_old).numpy()
+        n1, n2, ns = (norm(x) for x in (g1, g2, applied))
+        step_dot_g1 = dot(applied, g1)
+        return {
+            "actor_loss": -j2.item(),
+            "entropy": -logp.detach().mean().item(),
+            "alpha_loss": self._alpha_step(logp),
+            "alpha": self.alpha,
+            "cos_g1_g2": dot(g1, g2) / (n1 * n2) if n1 * n2 > 0 else math.nan,
+            "cos_step_g1": step_dot_g1 / (ns * n1) if ns * n1 > 0 else math.nan,
+            "norm_ratio": ratio,
+            "active": int(active),
+            "step_dot_g1": step_dot_g1,
+            "restricted_status": status,
+        }
+
+    # -- the loop -------------------------------------------------------------------------------
+    def train(self) -> dict[str, Any]:
+        """Run every phase of the configuration; write the log and the checkpoints.
+
+        After :meth:`resume` this continues from the checkpoint's phase and step.
+        """
+        from learners.checkpoint import export_policy, save_checkpoint
+
+        cfg = self.cfg
+        log_file = writer = None
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+            log_file = self._open_log()
+            writer = csv.DictWriter(log_file, fieldnames=LOG_COLUMNS, restval="")
+            if self.updates == 0:
+                writer.writeheader()
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(
+                total=cfg.steps,
+                initial=self.env_step,
+                desc=f"{cfg.method} {cfg.env_id}",
+                unit="step",
+                mininterval=1.0,
+            )
+        t_start = time.perf_counter()
+        steps_start, updates_start = self.env_step, self.updates
+        every = cfg.checkpoint_every
+        next_ckpt = (self.env_step // every + 1) * every if every else math.inf
+        rows: list[dict[str, Any]] = []
+        phases = cfg.stage_steps()
+        ends = np.cumsum([n for _, n in phases])
+        try:
+            for index in range(self.phase_index, len(phases)):
+                self.phase_index = index
+                phase = phases[index][0]
+                first = index == 0
+                if phase == "stage2" and not self.stage2_warm:
+                    for _ in range(cfg.stage2_critic_warmup):
+                        self._emit(self.update(actor=False), writer, rows)
+                    self.stage2_warm = True
+                while self.env_step < ends[self.phase_index]:
+                    self.collect(first and self.env_step < cfg.learning_starts)
+                    if bar is not None:
+                        bar.update(cfg.num_envs)
+                    if first and self.env_step < min(cfg.learning_starts, ends[0]):
+                        continue
+                    if self.buffer.size < cfg.batch_size:
+                        continue
+                    self._credit += cfg.updates_per_step
+                    while self._credit >= 1.0:
+                        self._credit -= 1.0
+                        self._emit(self.update(), writer, rows)
+                    if bar is not None and self.updates % 50 == 0:
+                        st = self.episode_stats()
+                        bar.set_postfix(
+                            succ=f"{st['success_rate']:.2f}",
+                            coll=f"{st['collision_rate']:.2f}",
+                            refresh=False,
+                        )
+                    if self.out_dir is not None and self.env_step >= next_ckpt:
+                        log_file.flush()
+                        save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=True)
+                        next_ckpt += every
+        finally:
+            if bar is not None:
+                bar.close()
+            if log_file is not None:
+                log_file.close()
+        wall = time.perf_counter() - t_start
+        n_steps, n_updates = self.env_step - steps_start, self.updates - updates_start
+        summary = {
+            "env_steps": self.env_step,
+            "updates": self.updates,
+            "episodes": self.n_episodes,
+            "wall_s": wall,
+            "env_steps_per_s": n_steps / wall,
+            "updates_per_s": n_updates / max(self.timing["update_s"], 1e-12),
+            "overall_updates_per_s": n_updates / wall,
+            **self.timing,
+            **self.episode_stats(),
+        }
+        if self.out_dir is not None:
+            # Replay data goes with the final checkpoint whenever intermediate ones carried it,
+            # so that checkpoint.pt and replay.npz always describe the same moment.
+            replay = cfg.save_replay or cfg.checkpoint_every > 0
+            save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=replay)
+            export_policy(self, self.out_dir / "policy.npz", command=self.command)
+            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        self.log_rows = rows
+        return summary
+
+    def _open_log(self):
+        """The per-update log: new, or (after :meth:`resume`) cut back to the checkpoint's
+        last update and appended to, so that no update appears twice."""
+        path = self.out_dir / "log.csv"
+        if self.updates == 0 or not path.exists():
+            return open(path, "w", newline="")
+        with open(path, newline="") as f:
+            kept = [r for r in csv.DictReader(f) if int(r["update"]) <= self.updates]
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=LOG_COLUMNS, restval="")
+            w.writeheader()
+            w.writerows(kept)
+        return open(path, "a", newline="")
+
+    def resume(self, checkpoint: str | Path) -> None:
+        """Restore everything a checkpoint holds (networks, optimisers, temperature,
+        Stage-2 preconditioner, counters, RNG states, replay data) and continue from there
+        with :meth:`train`.
+
+        The environments cannot be restored mid-episode: the resumed run starts fresh
+        episodes (seeded from the seed and the step count), so it is reproducible but not
+        identical to an uninterrupted run.
+        """
+        from learners.checkpoint import load_checkpoint, load_replay
+
+        st = load_checkpoint(checkpoint)
+        saved = TrainConfig.from_dict(st["config"])
+        if dataclasses.replace(saved, steps=self.cfg.steps) != self.cfg:
+            raise ValueError(
+                "the checkpoint's config differs from this trainer's (beyond "
+                "`steps`); resume with the same configuration"
+            )
+        if st["env_step"] > self.cfg.steps:
+            raise ValueError(
+                f"the checkpoint is at {st['env_step']} env steps, beyond "
+                f"TrainConfig.steps = {self.cfg.steps}"
+            )
+        finished = st["phase_index"]  # the stages before this one are over
+        if saved.stage_steps()[:finished] != self.cfg.stage_steps()[:finished]:
+            raise ValueError("changing `steps` would move a stage boundary already passed")
+        self.actor.load_state_dict(st["actor"])
+        self.q1.load_state_dict(st["q1"])
+        self.q1_targ.load_state_dict(st["q1_targ"])
+        self.actor_opt.load_state_dict(st["actor_opt"])
+        self.q1_opt.load_state_dict(st["q1_opt"])
+        if self.q2 is not None:
+            self.q2.load_state_dict(st["q2"])
+            self.q2_targ.load_state_dict(st["q2_targ"])
+            self.q2_opt.load_state_dict(st["q2_opt"])
+        with torch.no_grad():
+            self.log_alpha.copy_(st["log_alpha"])
+        self.alpha_opt.load_state_dict(st["alpha_opt"])
+        self.rms_v = st["rms_v"].numpy().copy()
+        self.rms_t = int(st["rms_t"])
+        self.env_step, self.updates = int(st["env_step"]), int(st["updates"])
+        self.phase_index, self.n_episodes = int(st["phase_index"]), int(st["n_episodes"])
+        self.stage2_warm = bool(st["stage2_warm"])
+        self._credit = float(st["credit"])
+        self._episodes.clear()
+        self._episodes.extend(tuple(e) for e in st["recent_episodes"])
+        self.gen.set_state(st["torch_generator"])
+        self.rng.bit_generator.state = json.loads(st["numpy_generator"])
+        ckpt = Path(checkpoint)
+        load_replay(self.buffer, (ckpt if ckpt.is_dir() else ckpt.parent) / "replay.npz")
+        if self.buffer.size != st["replay_size"]:
+            raise ValueError("replay.npz does not belong to this checkpoint (its size differs)")
+        self._obs, _ = self.env.reset(seed=self.cfg.seed + 7919 * (self.env_step + 1))
+        for v in self._ep.values():
+            v[:] = 0.0
+
+    def _emit(self, row: dict[str, Any], writer, rows: list) -> None:
+        row.update(
+            update=self.updates,
+            env_step=self.env_step,
+            stage=self.phase,
+            episodes=self.n_episodes,
+            **self.episode_stats(),
+        )
+        if "alpha" not in row:
+            row["alpha"] = self.alpha
+        if writer is not None:
+            writer.writerow(row)
+        else:
+            rows.append(row)

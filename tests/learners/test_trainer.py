@@ -1,0 +1,261 @@
+"""The trainer: critic targets at episode ends, Stage-2 do-no-harm, determinism."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import learners
+from learners.config import TrainConfig
+from learners.trainer import Trainer
+
+SMALL = dict(actor_hidden=(64, 64), critic_hidden=(64, 64), batch_size=64, num_envs=8)
+ENV = "safenav/Nav2D-v0"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+def _trainer(method="cac", **kw) -> Trainer:
+    cfg = TrainConfig(env_id=ENV, method=method, steps=4000, **{**SMALL, **kw})
+    return Trainer(cfg, None, progress=False)
+
+
+def _batch(tr: Trainer, n: int = 8) -> dict[str, torch.Tensor]:
+    rng = np.random.default_rng(0)
+    f = lambda *s: torch.from_numpy(rng.uniform(-1, 1, s).astype(np.float32))  # noqa: E731
+    flags = torch.zeros(n, dtype=torch.bool)
+    return {
+        "obs": f(n, tr.obs_dim),
+        "action": f(n, tr.act_dim),
+        "next_obs": f(n, tr.obs_dim),
+        "r1": torch.rand(n),
+        "r2": -torch.rand(n),
+        "r_dense": torch.randn(n),
+        "collision": flags.clone(),
+        "goal": flags.clone(),
+        "truncated": flags.clone(),
+        "l_next": torch.rand(n) * 5,
+    }
+
+
+def _set_ends(t):
+    # rows: 0 collision, 1 goal, 2 truncated, 3.. ordinary
+    t["collision"][0] = True
+    t["goal"][1] = True
+    t["truncated"][2] = True
+    return t
+
+
+def test_safety_target_episode_ends():
+    tr = _trainer(v1_target_action="mean")
+    t = _set_ends(_batch(tr))
+    g = tr.cfg.gamma
+    y1, y2 = tr.targets(t)
+    assert y2 is None  # Stage 1 trains no task critic
+    with torch.no_grad():
+        v_next = tr.q1_targ(t["next_obs"], tr.actor.act_mean(t["next_obs"])).min(0).values
+    expected = t["r1"] + g * v_next
+    expected[0] = t["r1"][0]  # collision: the future r1 is 0
+    expected[1] = t["r1"][1] + g / (1 - g)  # goal: the future r1 is 1 forever
+    torch.testing.assert_close(y1, expected)  # row 2: truncation bootstraps as usual
+
+
+@pytest.mark.parametrize(
+    ("method", "task_reward"), [("cac", "clf"), ("cac", "dense"), ("balanced", "clf")]
+)
+def test_task_target_episode_ends(method, task_reward):
+    tr = _trainer(method, task_reward=task_reward, mix_weight=0.3)
+    if method == "cac":
+        tr.phase_index = 1  # Stage 2
+    t = _set_ends(_batch(tr))
+    g, w, b0 = tr.cfg.gamma, 0.3, tr.beta0
+    state = tr.gen.get_state()
+    _, y2 = tr.targets(t)
+    tr.gen.set_state(state)
+    with torch.no_grad():
+        a, logp = tr.actor.sample(t["next_obs"], tr._noise(len(t["r1"])))
+        soft = tr.q2_targ(t["next_obs"], a).min(0).values - tr.alpha * logp.float()
+    if task_reward == "clf":
+        r, v_end = t["r2"], -b0 * t["l_next"] / (1 - g)
+    else:
+        r, v_end = t["r_dense"], torch.zeros(len(t["r1"]))
+    if method == "balanced":
+        r = w * t["r1"] + (1 - w) * r
+        v_end = w * torch.tensor([0.0, 1 / (1 - g)] + [0.0] * 6) + (1 - w) * v_end
+    expected = r + g * soft
+    expected[:2] = r[:2] + g * v_end[:2]  # collision and goal are absorbing
+    torch.testing.assert_close(y2, expected)
+
+
+def test_buffer_flags_follow_outcomes():
+    tr = _trainer(env_kwargs={"max_steps": 15}, learning_starts=10_000)
+    for _ in range(60):
+        tr.collect(random_actions=True)
+    b = tr.buffer
+    n = b.size
+    col, goal, trunc = b.collision[:n], b.goal[:n], b.truncated[:n]
+    assert trunc.sum() > 0 and col.sum() > 0
+    assert not np.any(col & goal) and not np.any(trunc & (col | goal))
+    assert tr.n_episodes == int(col.sum() + goal.sum() + trunc.sum())
+
+
+def _stage2_log(**kw) -> pd.DataFrame:
+    s = learners.train(
+        env=ENV,
+        method=kw.pop("method", "cac"),
+        seed=1,
+        steps=1600,
+        out=None,
+        progress=False,
+        learning_starts=400,
+        stage2_critic_warmup=10,
+        updates_per_step=1.0,
+        **{**SMALL, **kw},
+    )
+    log = pd.DataFrame(s["log"])
+    return log[(log["stage"] == "stage2") & log["step_dot_g1"].notna()]
+
+
+@pytest.mark.parametrize("stage2_step", ["rmsprop", "sgd"])
+def test_stage2_applied_step_does_no_harm(stage2_step):
+    log = _stage2_log(stage2_step=stage2_step)
+    assert len(log) >= 50
+    assert log["step_dot_g1"].min() >= -1e-8
+    assert (log["active"] == 1).any(), "no update with a binding constraint was exercised"
+    assert (log["active"] == 0).any()
+    active = log[log["active"] == 1]
+    # Where the constraint binds, the applied step is orthogonal to g1 (to rounding).
+    assert active["cos_step_g1"].abs().max() < 1e-6
+    assert set(log["restricted_status"]) <= {"optimal", "optimal_inaccurate"} | {
+        f"degenerate:{c}" for c in ("g1_zero", "g2_zero", "parallel", "antiparallel")
+    }
+
+
+def test_stage2_enhancement_holds_for_sgd_step():
+    delta = 0.3
+    log = _stage2_log(stage2_step="sgd", delta=delta)
+    assert (log["active"] == 1).any()
+    assert log["cos_step_g1"].min() >= delta - 1e-6
+
+
+def test_unrestricted_step_is_the_plain_gradient():
+    log = _stage2_log(method="unrestricted")
+    assert set(log["restricted_status"]) == {"unrestricted"}
+    # Where the restriction would bind, the plain (preconditioned) step harms J1 to first order.
+    conflict = log[log["active"] == 1]
+    assert len(conflict) > 0 and (conflict["step_dot_g1"] < 0).all()
+    assert (log[log["active"] == 0]["step_dot_g1"] >= 0).all()
+
+
+def test_two_seeded_runs_give_identical_logs(tmp_path):
+    kw = dict(
+        env=ENV,
+        method="cac",
+        seed=3,
+        steps=1200,
+        progress=False,
+        learning_starts=300,
+        stage2_critic_warmup=5,
+        updates_per_step=1.0,
+        **SMALL,
+    )
+    learners.train(out=tmp_path / "a", **kw)
+    learners.train(out=tmp_path / "b", **kw)
+    a = (tmp_path / "a" / "log.csv").read_bytes()
+    b = (tmp_path / "b" / "log.csv").read_bytes()
+    assert len(a.splitlines()) > 50
+    assert a == b
+    pa, pb = np.load(tmp_path / "a" / "policy.npz"), np.load(tmp_path / "b" / "policy.npz")
+    for k in pa.files:
+        if k != "metadata":
+            np.testing.assert_array_equal(pa[k], pb[k])
+    other = learners.train(out=tmp_path / "c", **{**kw, "seed": 4})
+    assert (tmp_path / "c" / "log.csv").read_bytes() != a
+    assert other["env_steps"] == 1200
+
+
+def test_every_method_runs_and_logs_its_stages():
+    for method, stages in [
+        ("safety_only", {"stage1"}),
+        ("goal_only", {"single"}),
+        ("balanced", {"single"}),
+        ("cac", {"stage1", "stage2"}),
+        ("unrestricted", {"stage1", "stage2"}),
+    ]:
+        s = learners.train(
+            env=ENV,
+            method=method,
+            seed=0,
+            steps=480,
+            out=None,
+            progress=False,
+            learning_starts=160,
+            stage2_critic_warmup=2,
+            updates_per_step=0.5,
+            **SMALL,
+        )
+        log = pd.DataFrame(s["log"])
+        assert set(log["stage"]) == stages, method
+        assert np.isfinite(log["q1_loss"]).all(), method
+        if method != "safety_only":
+            assert np.isfinite(log[log["stage"] != "stage1"]["q2_loss"]).all(), method
+        assert math.isfinite(s["env_steps_per_s"])
+
+
+def test_resume_continues_without_duplicating_updates(tmp_path):
+    kw = dict(
+        env=ENV,
+        method="safety_only",
+        seed=2,
+        progress=False,
+        learning_starts=160,
+        updates_per_step=0.5,
+        checkpoint_every=400,
+        **SMALL,
+    )
+    learners.train(out=tmp_path, steps=800, **kw)  # as if interrupted at 800 steps
+    first = pd.read_csv(tmp_path / "log.csv")
+    state = learners.load_checkpoint(tmp_path)
+    assert state["env_step"] == 800 and (tmp_path / "replay.npz").is_file()
+    s = learners.train(out=tmp_path, steps=1200, resume=True, **kw)
+    log = pd.read_csv(tmp_path / "log.csv")
+    assert s["env_steps"] == 1200
+    assert (np.diff(log["update"]) == 1).all() and log["update"].iloc[0] == 1
+    assert log["update"].iloc[-1] == s["updates"] > first["update"].iloc[-1]
+    pd.testing.assert_frame_equal(log.iloc[: len(first)], first)
+
+
+def test_resume_rejects_a_different_configuration(tmp_path):
+    kw = dict(
+        env=ENV,
+        seed=2,
+        progress=False,
+        learning_starts=160,
+        updates_per_step=0.5,
+        checkpoint_every=400,
+        **SMALL,
+    )
+    learners.train(out=tmp_path, method="cac", steps=1200, **kw)
+    with pytest.raises(ValueError, match="config differs"):
+        learners.train(out=tmp_path, method="unrestricted", steps=1200, resume=True, **kw)
+    with pytest.raises(ValueError, match="stage boundary"):
+        learners.train(out=tmp_path, method="cac", steps=1600, resume=True, **kw)
+
+
+@pytest.mark.slow
+def test_stage1_learns_to_avoid_collisions(tmp_path):
+    # ~5 min on this machine: the paper-size networks, 60k env steps of Stage 1 on Nav2D.
+    s = learners.train(
+        env=ENV, method="safety_only", seed=0, steps=60_000, out=tmp_path, progress=False
+    )
+    log = pd.read_csv(tmp_path / "log.csv")
+    early = log[log["episodes"] >= 100].iloc[0]  # the first 100 episodes: mostly random
+    assert early["collision_rate"] > 0.5
+    assert s["collision_rate"] < 0.25
+    c = learners.certificate(tmp_path, np.zeros((1, 21), np.float32))
+    assert 0.0 < c[0] <= 1.05
