@@ -44,6 +44,8 @@ __all__ = [
     "package_versions",
     "pretrained",
     "save_checkpoint",
+    "shipped",
+    "slim_checkpoint",
     "space_dict",
 ]
 
@@ -275,11 +277,22 @@ PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 """Shipped run directories: ``pretrained/<env id with '/' as '__'>/<method>/``."""
 
 
+def shipped() -> list[tuple[str, str]]:
+    """``(env_id, method)`` of every shipped policy."""
+    out = []
+    for policy in sorted(PRETRAINED_DIR.glob("*/*/policy.npz")):
+        out.append((policy.parent.parent.name.replace("__", "/"), policy.parent.name))
+    return out
+
+
 def pretrained(env_id: str, method: str) -> Path:
     """The shipped run directory (``policy.npz``, ``checkpoint.pt``) for ``env_id``/``method``.
 
+    Loadable with ``controllers.make("policy", env, checkpoint=path)`` and, for the
+    certificate, :func:`load_critic`.
+
     Raises:
-        FileNotFoundError: naming the command that trains the missing policy.
+        FileNotFoundError: naming what is shipped and the command that trains the missing one.
     """
     from learners.config import METHODS
 
@@ -287,8 +300,28 @@ def pretrained(env_id: str, method: str) -> Path:
         raise ValueError(f"unknown method {method!r}; known: {METHODS}")
     d = PRETRAINED_DIR / env_id.replace("/", "__") / method
     if not (d / "policy.npz").is_file():
+        have = ", ".join(f"{e}:{m}" for e, m in shipped()) or "none"
         raise FileNotFoundError(
-            f"no pretrained {method} policy for {env_id} (looked in {d}); train one with "
-            f"`python -m learners.train --env {env_id} --method {method} --seed 0 --out {d}`"
+            f"no pretrained {method} policy for {env_id} (looked in {d}); shipped: {have}. "
+            f"Train it with `python -m learners.reproduce --env {env_id} --methods {method}`"
         )
     return d
+
+
+_SLIM_KEYS = ("format", "config", "env_id", "env_kwargs", "observation_space", "action_space",
+              "alpha0", "beta0", "actor", "q1", "versions", "command", "env_step", "updates")
+
+
+def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """Write the part of a ``checkpoint.pt`` that evaluation needs (the actor and the safety
+    critic Q1, float32) — what is shipped as pretrained weights. It loads with
+    :func:`load_critic` like the full checkpoint but cannot resume training."""
+    state = load_checkpoint(src)
+    slim = {k: state[k] for k in _SLIM_KEYS if k in state}
+    for net in ("actor", "q1"):
+        slim[net] = {k: v.to(torch.float32) if v.is_floating_point() else v
+                     for k, v in state[net].items()}
+    slim["slim"] = True
+    dst = Path(dst)
+    torch.save(slim, dst)
+    return dst

@@ -1,0 +1,120 @@
+"""Regenerate the shipped pretrained weights: ``python -m learners.reproduce``.
+
+Each recipe is (environment, method) -> the exact training configuration. For every
+recipe selected, this trains from scratch with :func:`learners.train` into
+``--work/<env>/<method>/`` and installs into ``learners/pretrained/<env>/<method>/``:
+
+- ``policy.npz`` — the numpy-only deployable actor (``controllers.make("policy", ...)``);
+- ``checkpoint.pt`` — the slim checkpoint (actor and safety critic Q1, float32) that
+  :func:`learners.load_critic` reads for the certificate;
+- ``config.json``, ``summary.json`` (throughput and the final training-episode statistics,
+  as the training command printed them) and ``log.csv`` (every 50th update of the
+  per-update log, for the training-curve figures);
+- ``README.md`` — the command, seed and package versions that produced the files.
+
+    python -m learners.reproduce                        # every recipe, 2 at a time
+    python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import pandas as pd
+
+from learners.checkpoint import PRETRAINED_DIR, package_versions, slim_checkpoint
+from learners.config import METHODS
+
+__all__ = ["RECIPES", "install", "reproduce"]
+
+_NAV = "safenav/Nav2D-v0"
+_AUV = "safenav/AUV2D-v0"
+_CARTPOLE = "safenav/CartPoleSafe-v0"
+
+RECIPES: dict[tuple[str, str], dict] = {
+    # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5), so
+    # it *is* CAC's intermediate policy pi_safe trained on its own.
+    **{(_NAV, m): {"seed": 0, "steps": 100_000 if m == "safety_only" else 200_000}
+       for m in METHODS},
+    **{(_AUV, m): {"seed": 0, "steps": 200_000} for m in METHODS},
+    **{(_CARTPOLE, m): {"seed": 0, "steps": 60_000} for m in METHODS},
+}
+"""The training configuration of every shipped policy (TrainConfig fields)."""
+
+LOG_STRIDE = 50
+
+
+def _slug(env_id: str) -> str:
+    return env_id.replace("/", "__")
+
+
+def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINED_DIR) -> Path:
+    """Copy a finished run into the shipped layout (see the module docstring)."""
+    run_dir = Path(run_dir)
+    dest = dest_root / _slug(env_id) / method
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy2(run_dir / "policy.npz", dest / "policy.npz")
+    shutil.copy2(run_dir / "config.json", dest / "config.json")
+    shutil.copy2(run_dir / "summary.json", dest / "summary.json")
+    slim_checkpoint(run_dir / "checkpoint.pt", dest / "checkpoint.pt")
+    log = pd.read_csv(run_dir / "log.csv")
+    log.iloc[::LOG_STRIDE].to_csv(dest / "log.csv", index=False)
+    config = json.loads((run_dir / "config.json").read_text())
+    summary = json.loads((run_dir / "summary.json").read_text())
+    command = (f"python -m learners.train --env {env_id} --method {method} "
+               f"--seed {config['seed']} --steps {config['steps']} --out DIR")
+    versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
+    (dest / "README.md").write_text(
+        f"# {env_id} — {method}\n\n"
+        f"Regenerate: `python -m learners.reproduce --env {env_id} --methods {method}`\n"
+        f"(equivalently `{command}` followed by `learners.reproduce.install`).\n\n"
+        f"Seed {config['seed']}, {config['steps']} environment steps, "
+        f"{summary['updates']} updates, {summary['wall_s']:.0f} s wall time on the machine "
+        f"that trained it. The full configuration is `config.json`; `summary.json` holds "
+        f"the training command's own report. `log.csv` keeps every {LOG_STRIDE}th row of "
+        f"the per-update log.\n\nPackage versions:\n{versions}\n"
+    )
+    return dest
+
+
+def _train_one(job: tuple[str, str, str]) -> str:
+    from learners.training import train
+
+    env_id, method, work = job
+    recipe = RECIPES[(env_id, method)]
+    out = Path(work) / _slug(env_id) / method
+    train(env=env_id, method=method, out=out, progress=False, **recipe)
+    return str(install(out, env_id, method))
+
+
+def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2) -> list[str]:
+    """Train and install every selected recipe, ``jobs`` at a time."""
+    todo = [(e, m, str(work)) for e in envs for m in methods]
+    missing = [(e, m) for e, m, _ in todo if (e, m) not in RECIPES]
+    if missing:
+        raise ValueError(f"no recipe for {missing}; recipes: {sorted(RECIPES)}")
+    if jobs <= 1:
+        return [_train_one(j) for j in todo]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_train_one, todo))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", action="append", dest="envs",
+                    help="environment id (repeatable); default: all")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--work", type=Path, default=Path("runs/reproduce"))
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args(argv)
+    envs = args.envs or sorted({e for e, _ in RECIPES})
+    for dest in reproduce(envs, args.methods.split(","), args.work, args.jobs):
+        print(f"installed {dest}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,73 @@
+"""Shipped weights: layout, loading through the public API, the slim checkpoint, errors;
+and (slow) a short retraining that must reach a documented bar."""
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import controllers
+import learners
+import safenav
+from learners.checkpoint import shipped
+from learners.reproduce import RECIPES, install
+
+NAV = "safenav/Nav2D-v0"
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("tiny")
+    learners.train(env=NAV, method="cac", seed=0, steps=400, out=out, progress=False,
+                   learning_starts=100, stage2_critic_warmup=2, updates_per_step=0.5,
+                   actor_hidden=(16,), critic_hidden=(16,), batch_size=32, num_envs=4)
+    return out
+
+
+def test_install_writes_the_shipped_layout_and_the_slim_critic_agrees(tiny_run, tmp_path):
+    dest = install(tiny_run, NAV, "cac", dest_root=tmp_path)
+    assert {p.name for p in dest.iterdir()} >= {"policy.npz", "checkpoint.pt", "config.json",
+                                                "summary.json", "log.csv", "README.md"}
+    env = gym.make(NAV)
+    obs = np.stack([env.reset(seed=s)[0] for s in range(5)])
+    full = learners.load_critic(tiny_run / "checkpoint.pt", env=env)
+    slim = learners.load_critic(dest / "checkpoint.pt", env=env)
+    np.testing.assert_allclose(slim.certificate(obs), full.certificate(obs), atol=1e-5)
+    assert "learners.reproduce" in (dest / "README.md").read_text()
+    assert len(pd.read_csv(dest / "log.csv")) >= 1
+
+
+@pytest.mark.parametrize(("env_id", "method"), shipped())
+def test_every_shipped_policy_loads_and_runs(env_id, method):
+    env = gym.make(env_id)
+    path = learners.pretrained(env_id, method)
+    ctrl = controllers.make("policy", env, checkpoint=path)
+    rows = safenav.rollout(ctrl, env, [10**6])
+    assert rows.outcome[0] in ("success", "collision", "timeout")
+    assert np.isfinite(learners.load_critic(path, env=env).certificate(env.reset(seed=0)[0]))
+    assert (env_id, method) in RECIPES
+
+
+def test_missing_pretrained_names_what_exists_and_how_to_train():
+    with pytest.raises(FileNotFoundError, match=r"shipped: .*learners\.reproduce"):
+        learners.pretrained("safenav/NoSuchEnv-v0", "cac")
+    with pytest.raises(ValueError, match="unknown method"):
+        learners.pretrained(NAV, "magic")
+
+
+@pytest.mark.slow
+def test_short_safety_training_reaches_the_documented_bar(tmp_path):
+    """Regression bar for the training code: the Nav2D Stage-1 recipe, cut to 50k steps.
+
+    The shipped CAC run logged, at 50k steps of Stage 1, a moving collision rate of 0.07
+    and a mean certificate of 0.52 (its log.csv). The bar leaves room for seed noise:
+    collision rate <= 0.25 and mean certificate >= 0.3 over the last logged window.
+    """
+    torch.set_num_threads(1)
+    summary = learners.train(env=NAV, method="safety_only", seed=1, steps=50_000,
+                             out=tmp_path, progress=False)
+    log = pd.read_csv(tmp_path / "log.csv")
+    assert summary["collision_rate"] <= 0.25
+    assert log.certificate_mean.iloc[-500:].mean() >= 0.3
