@@ -236,6 +236,22 @@ def _smooth(y: pd.Series, n: int = 50) -> pd.Series:
     return y.rolling(n, min_periods=1).mean()
 
 
+def _training_panels(log, panels, shape, size, colour, title, path) -> list[Path]:
+    """One figure of training curves, a panel per ``(column, title)``; success panels also
+    show the collision rate."""
+    fig, axes = plt.subplots(*shape, figsize=size)
+    for ax, (col, name) in zip(np.ravel(axes), panels, strict=True):
+        _curves(ax, log, col, col, colour, smooth=20)
+        if col == "success_rate":
+            _curves(ax, log, "collision_rate", "collision_rate", "#d62728")
+            ax.legend(fontsize=7)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("env steps", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save(fig, path)
+
+
 def _curves(ax, log: pd.DataFrame, col: str, label: str, c: str, smooth: int = 1) -> None:
     if col not in log or log[col].isna().all():
         return
@@ -256,39 +272,22 @@ def training_figures(results: Path, logs: dict[tuple[str, str], Path]) -> list[P
         if stage1 is None and "cac" in read:
             stage1 = read["cac"][read["cac"].stage == "stage1"]
         if stage1 is not None and len(stage1):
-            fig, axes = plt.subplots(2, 3, figsize=(11, 5.5))
-            for ax, (col, name) in zip(axes.flat, [
-                    ("ep_return_r1", "episode return r1"), ("ep_length", "episode length"),
-                    ("success_rate", "success / collision rate"), ("q1_loss", "Q1 loss"),
-                    ("actor_loss", "actor loss"), ("certificate_mean", "mean certificate c")],
-                    strict=True):
-                _curves(ax, stage1, col, col, "#2ca02c", smooth=20)
-                if col == "success_rate":
-                    _curves(ax, stage1, "collision_rate", "collision_rate", "#d62728")
-                    ax.legend(fontsize=7)
-                ax.set_title(name, fontsize=9)
-                ax.set_xlabel("env steps", fontsize=8)
-            fig.suptitle(f"{_short(env)}: Stage 1 (safety-only) training", fontsize=10)
-            fig.tight_layout()
-            written += save(fig, out / f"training_stage1_{_short(env)}")
+            written += _training_panels(
+                stage1, [("ep_return_r1", "episode return r1"), ("ep_length", "episode length"),
+                         ("success_rate", "success / collision rate"), ("q1_loss", "Q1 loss"),
+                         ("actor_loss", "actor loss"),
+                         ("certificate_mean", "mean certificate c")],
+                (2, 3), (11, 5.5), "#2ca02c", f"{_short(env)}: Stage 1 (safety-only) training",
+                out / f"training_stage1_{_short(env)}")
         else:
             _skip(f"Stage-1 training curves ({env})", "a safety_only or cac log.csv")
         goal = read.get("goal_only")
         if goal is not None:
-            fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
-            for ax, (col, name) in zip(axes, [
-                    ("ep_return_r2", "episode return r2"), ("ep_length", "episode length"),
-                    ("success_rate", "success / collision rate"), ("q2_loss", "Q2 loss")],
-                    strict=True):
-                _curves(ax, goal, col, col, "#ff7f0e", smooth=20)
-                if col == "success_rate":
-                    _curves(ax, goal, "collision_rate", "collision_rate", "#d62728")
-                    ax.legend(fontsize=7)
-                ax.set_title(name, fontsize=9)
-                ax.set_xlabel("env steps", fontsize=8)
-            fig.suptitle(f"{_short(env)}: goal-only baseline training", fontsize=10)
-            fig.tight_layout()
-            written += save(fig, out / f"training_goal_only_{_short(env)}")
+            written += _training_panels(
+                goal, [("ep_return_r2", "episode return r2"), ("ep_length", "episode length"),
+                       ("success_rate", "success / collision rate"), ("q2_loss", "Q2 loss")],
+                (1, 4), (14, 3.2), "#ff7f0e", f"{_short(env)}: goal-only baseline training",
+                out / f"training_goal_only_{_short(env)}")
         else:
             _skip(f"goal-only training curves ({env})", "a goal_only log.csv")
         two = {m: read[m] for m in ("cac", "unrestricted") if m in read}
