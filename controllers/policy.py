@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from safenav.spaces import check_spaces
+
 __all__ = ["POLICY_FORMAT", "PolicyController", "load_policy"]
 
 POLICY_FORMAT = "safenav.learners.policy/1"
@@ -74,27 +76,6 @@ def load_policy(checkpoint: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarr
     return layers, meta
 
 
-def _env_name(env) -> str:
-    spec = getattr(env, "spec", None)
-    return spec.id if spec is not None and getattr(spec, "id", None) else type(env).__name__
-
-
-def _check_space(kind: str, expected: dict, space, env_name: str) -> None:
-    shape = tuple(expected["shape"])
-    if tuple(space.shape) != shape:
-        raise ValueError(
-            f"checkpoint expects {kind} shape {shape}, env {env_name} has {tuple(space.shape)}"
-        )
-    for bound in ("low", "high"):
-        want = np.asarray(expected[bound], dtype=np.float64)
-        have = np.asarray(getattr(space, bound), dtype=np.float64)
-        if not np.allclose(want, have, rtol=1e-6, atol=1e-6, equal_nan=True):
-            raise ValueError(
-                f"checkpoint expects {kind} {bound} {want.tolist()}, env "
-                f"{env_name} has {have.tolist()}"
-            )
-
-
 class PolicyController:
     """Deterministic learned policy from ``policy.npz`` (module docstring)."""
 
@@ -102,9 +83,7 @@ class PolicyController:
         self.env = env
         self.path = _resolve(checkpoint)
         self.layers, self.metadata = load_policy(self.path)
-        name = _env_name(env)
-        _check_space("observation", self.metadata["observation_space"], env.observation_space, name)
-        _check_space("action", self.metadata["action_space"], env.action_space, name)
+        check_spaces(self.metadata, env)
         if self.layers[0][0].shape[1] != int(np.prod(env.observation_space.shape)):
             raise ValueError(
                 f"{self.path}: first layer takes {self.layers[0][0].shape[1]} "

@@ -27,6 +27,7 @@ import torch
 
 from learners.config import TrainConfig
 from learners.networks import Actor, TwinQ
+from safenav.spaces import check_spaces, space_dict
 
 if TYPE_CHECKING:
     from learners.trainer import Trainer
@@ -61,16 +62,6 @@ def package_versions() -> dict[str, str]:
         except importlib_metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
-
-
-def space_dict(space) -> dict[str, Any]:
-    """A Box space as JSON-able data (shape, low, high, dtype)."""
-    return {
-        "shape": [int(s) for s in space.shape],
-        "low": np.asarray(space.low).tolist(),
-        "high": np.asarray(space.high).tolist(),
-        "dtype": str(space.dtype),
-    }
 
 
 def _env_id(trainer: Trainer) -> str:
@@ -240,22 +231,7 @@ class SafetyCritic:
 def check_env_spaces(state: dict[str, Any], env) -> None:
     """Raise ``ValueError`` naming the first difference between the checkpoint's spaces and
     ``env``'s (single-environment ``observation_space`` / ``action_space``)."""
-    spec = getattr(env, "spec", None)
-    name = spec.id if spec is not None and getattr(spec, "id", None) else type(env).__name__
-    for kind, space in (("observation", env.observation_space), ("action", env.action_space)):
-        want = state[f"{kind}_space"]
-        if tuple(space.shape) != tuple(want["shape"]):
-            raise ValueError(
-                f"checkpoint expects {kind} shape {tuple(want['shape'])}, env {name} has "
-                f"{tuple(space.shape)}"
-            )
-        for bound in ("low", "high"):
-            w = np.asarray(want[bound], dtype=np.float64)
-            h = np.asarray(getattr(space, bound), dtype=np.float64)
-            if not np.allclose(w, h, rtol=1e-6, atol=1e-6, equal_nan=True):
-                raise ValueError(
-                    f"checkpoint expects {kind} {bound} {w.tolist()}, env {name} has {h.tolist()}"
-                )
+    check_spaces(state, env)
 
 
 def load_critic(path: str | Path, env=None) -> SafetyCritic:

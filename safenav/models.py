@@ -24,7 +24,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-__all__ = ["AUV3DOF", "AUVParams", "CartPole", "CartPoleParams", "ControlAffineModel", "Unicycle"]
+__all__ = ["AUV3DOF", "AUVParams", "CartPole", "CartPoleParams", "ControlAffineModel",
+           "DoubleIntegrator", "Unicycle"]
 
 _NP = SimpleNamespace(sin=np.sin, cos=np.cos, abs=np.abs)
 _CA = SimpleNamespace(sin=ca.sin, cos=ca.cos, abs=ca.fabs)
@@ -359,3 +360,26 @@ class CartPole(ControlAffineModel):
     def with_params(self, **changes: Any) -> CartPole:
         return CartPole(dataclasses.replace(self.params, **changes), self._force_max,
                         self.dt, self.substeps)
+
+
+class DoubleIntegrator(ControlAffineModel):
+    """Planar double integrator: state ``(x, y, vx, vy)``, control ``(ax, ay)``.
+
+    The smallest model with relative degree 2 in its position barrier; used in the
+    controllers' examples and tests.
+    """
+
+    state_names = ("x", "y", "vx", "vy")
+    control_names = ("ax", "ay")
+
+    def __init__(self, u_low=(-1.0, -1.0), u_high=(1.0, 1.0), dt: float = 0.1,
+                 substeps: int = 1) -> None:
+        super().__init__(u_low, u_high, dt, substeps)
+
+    def _f(self, xs, m):
+        z = 0.0 * xs[0]
+        return [xs[2], xs[3], z, z]
+
+    def _g(self, xs, m):
+        z = 0.0 * xs[0]
+        return [[z, z], [z, z], [1.0 + z, z], [z, 1.0 + z]]

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from studies.runner import add_backend_args, run_study
+from studies.runner import add_backend_args, run_study, study_overrides
 from studies.spec import Study, load_study
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import display_table, summarize, to_latex, to_markdown
@@ -116,13 +116,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     t0 = time.perf_counter()
     command = shlex.join(["python", "-m", "studies.compare", *(argv if argv is not None
                                                               else sys.argv[1:])])
-    overrides = {}
-    if args.episodes is not None:
-        overrides["episodes"] = args.episodes
-    if args.methods:
-        overrides["methods"] = args.methods.split(",")
-    if args.envs:
-        overrides["envs"] = args.envs.split(",")
+    overrides = study_overrides(args)
     kwargs = {"profile": "full" if args.full else None, "overrides": overrides}
     probe = load_study(args.config, skip_unavailable=True, check_build=False, **kwargs)
     out = args.out or Path("results") / probe.name

@@ -309,6 +309,18 @@ def run_study(study: Study, out: str | Path | None = None, *, backend: str = "lo
     return rows
 
 
+def study_overrides(args) -> dict:
+    """Study-field overrides from the common ``--episodes/--methods/--envs`` options."""
+    overrides: dict = {}
+    if args.episodes is not None:
+        overrides["episodes"] = args.episodes
+    if args.methods:
+        overrides["methods"] = args.methods.split(",")
+    if args.envs:
+        overrides["envs"] = args.envs.split(",")
+    return overrides
+
+
 def add_backend_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", type=Path, default=None, help="results folder "
                     "(default results/<study name>)")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from studies.runner import add_backend_args, run_study
+from studies.runner import add_backend_args, run_study, study_overrides
 from studies.spec import Study, _deep_merge, coerce_env_options, load_study
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import display_table, summarize, to_latex, to_markdown
@@ -93,13 +93,7 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     t0 = time.perf_counter()
     command = shlex.join(["python", "-m", f"studies.{name}",
                           *(argv if argv is not None else sys.argv[1:])])
-    overrides = {}
-    if args.episodes is not None:
-        overrides["episodes"] = args.episodes
-    if args.methods:
-        overrides["methods"] = args.methods.split(",")
-    if args.envs:
-        overrides["envs"] = args.envs.split(",")
+    overrides = study_overrides(args)
     kw = {"profile": args.profile, "overrides": overrides, "skip_unavailable": True}
     probe = load_study(args.config, check_build=False, **kw)
     out = args.out or Path("results") / probe.name

@@ -13,19 +13,7 @@ import controllers.cbf_qp as cbf_module
 import safenav  # noqa: F401  (registers the environments)
 from controllers.cbf_qp import CBFQPConfig, CBFQPFilter
 from safenav.barriers import Barrier, NavBarrier
-from safenav.models import AUV3DOF, ControlAffineModel, Unicycle
-
-
-class DoubleIntegrator(ControlAffineModel):
-    state_names = ("x", "y", "vx", "vy")
-    control_names = ("ax", "ay")
-
-    def _f(self, xs, m):
-        return [xs[2], xs[3], 0.0 * xs[0], 0.0 * xs[0]]
-
-    def _g(self, xs, m):
-        z = 0.0 * xs[0]
-        return [[z, z], [z, z], [1.0 + z, z], [z, 1.0 + z]]
+from safenav.models import AUV3DOF, DoubleIntegrator, Unicycle
 
 
 def episode_objects(env_id, seed):

@@ -11,19 +11,7 @@ import controllers.mpc_cbf as mpc_module
 import safenav
 from controllers.mpc_cbf import MPCCBF, STATUSES, MPCCBFController, MPCConfig
 from safenav.barriers import Barrier, LinearBarrier, NavBarrier
-from safenav.models import ControlAffineModel, Unicycle
-
-
-class DoubleIntegrator(ControlAffineModel):
-    state_names = ("x", "y", "vx", "vy")
-    control_names = ("ax", "ay")
-
-    def _f(self, xs, m):
-        return [xs[2], xs[3], 0.0 * xs[0], 0.0 * xs[0]]
-
-    def _g(self, xs, m):
-        z = 0.0 * xs[0]
-        return [[z, z], [z, z], [1.0 + z, z], [z, 1.0 + z]]
+from safenav.models import DoubleIntegrator, Unicycle
 
 
 def _double_integrator_problem():

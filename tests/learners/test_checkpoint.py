@@ -208,7 +208,7 @@ def test_pretrained_lookup(tmp_path, monkeypatch, run_dir):
     import learners.checkpoint as ck
 
     monkeypatch.setattr(ck, "PRETRAINED_DIR", tmp_path)
-    msg = re.escape("python -m learners.train --env safenav/AUV2D-v0 --method balanced")
+    msg = re.escape("python -m learners.reproduce --env safenav/AUV2D-v0 --methods balanced")
     with pytest.raises(FileNotFoundError, match=msg):
         learners.pretrained("safenav/AUV2D-v0", "balanced")
     with pytest.raises(ValueError, match="unknown method"):

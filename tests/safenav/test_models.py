@@ -4,12 +4,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from safenav.models import AUV3DOF, AUVParams, CartPole, Unicycle
+from safenav.models import AUV3DOF, AUVParams, CartPole, DoubleIntegrator, Unicycle
 
 MODELS = [
     Unicycle(),
     AUV3DOF(AUVParams(current=(0.15, -0.1))),
     CartPole(),
+    DoubleIntegrator(),
 ]
 
 
