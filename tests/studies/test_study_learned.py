@@ -91,7 +91,17 @@ def test_calibration_end_to_end(tiny_checkpoint, tmp_path):
     assert "python -m studies.calibration --config" in (out / "README.md").read_text()
 
 
-def test_sweep_trains_missing_variant_policies(tmp_path):
+@pytest.fixture
+def no_shipped_weights(tmp_path, monkeypatch):
+    """Pretend no weights are shipped, so that --train-missing has work to do."""
+    import learners.checkpoint
+
+    empty = tmp_path / "no_pretrained"
+    empty.mkdir()
+    monkeypatch.setattr(learners.checkpoint, "PRETRAINED_DIR", empty)
+
+
+def test_sweep_trains_missing_variant_policies(tmp_path, no_shipped_weights):
     from studies import ablations
 
     cfg = tmp_path / "abl.toml"
@@ -129,7 +139,7 @@ env_options = {{ alpha0 = 0.2 }}
     assert (out / "table.md").exists() and (out / "figures" / "ablations_Nav2D-v0.png").exists()
 
 
-def test_compare_train_missing_trains_and_says_so(tmp_path, capsys):
+def test_compare_train_missing_trains_and_says_so(tmp_path, capsys, no_shipped_weights):
     from studies import compare
 
     cfg = tmp_path / "cmp.toml"
