@@ -67,20 +67,13 @@ Guarantees and limits:
   can fall faster, by up to the one-step prediction error, and ``h >= 0`` is no longer
   implied (the margin ``eps`` is far too small to cover it).
 
-Example (a user-defined double integrator and one circular obstacle)::
+Example (a double integrator and one circular obstacle; ``controllers.cbf_qp`` shows how
+such a model is written as a user-defined ``ControlAffineModel``)::
 
     >>> import numpy as np
     >>> from safenav.barriers import NavBarrier
-    >>> from safenav.models import ControlAffineModel
+    >>> from safenav.models import DoubleIntegrator
     >>> from controllers.mpc_cbf import MPCCBF, MPCConfig
-    >>> class DoubleIntegrator(ControlAffineModel):
-    ...     state_names = ("x", "y", "vx", "vy")
-    ...     control_names = ("ax", "ay")
-    ...     def _f(self, xs, m):
-    ...         return [xs[2], xs[3], 0.0 * xs[0], 0.0 * xs[0]]
-    ...     def _g(self, xs, m):
-    ...         z = 0.0 * xs[0]
-    ...         return [[z, z], [z, z], [1.0 + z, z], [z, 1.0 + z]]
     >>> model = DoubleIntegrator(u_low=(-1.0, -1.0), u_high=(1.0, 1.0), dt=0.1)
     >>> barrier = NavBarrier([[2.0, 0.0, 0.5]], bounds=(-5, 5, -5, 5), robot_radius=0.1,
     ...                      safety_margin=0.05, state_dim=4)
