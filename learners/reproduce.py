@@ -38,10 +38,9 @@ _CARTPOLE = "safenav/CartPoleSafe-v0"
 RECIPES: dict[tuple[str, str], dict] = {
     # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5), so
     # it *is* CAC's intermediate policy pi_safe trained on its own.
-    **{(_NAV, m): {"seed": 0, "steps": 100_000 if m == "safety_only" else 200_000}
+    **{(env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps}
+       for env, steps in ((_NAV, 200_000), (_AUV, 200_000), (_CARTPOLE, 60_000))
        for m in METHODS},
-    **{(_AUV, m): {"seed": 0, "steps": 200_000} for m in METHODS},
-    **{(_CARTPOLE, m): {"seed": 0, "steps": 60_000} for m in METHODS},
 }
 """The training configuration of every shipped policy (TrainConfig fields)."""
 

@@ -59,6 +59,16 @@ class NavEnvConfig(EnvConfig):
     """AUV only: maximum ocean-current speed, m/s (uniform in [0, current_max])."""
     auv_speed_scale: tuple[float, float, float] = (1.6, 0.5, 0.6)
     """AUV only: (u, v, r) scales that normalise the velocity observation."""
+    approach_start: tuple[float, float] | None = None
+    """Risk-varied starts (calibration studies): when set to ``(gap_low, gap_high)``, the
+    start pose is moved to a gap uniform in that range (metres) outside the safe set
+    (``h = gap``) of one of the scene's obstacles drawn uniformly, facing its centre
+    within +-30 degrees. Draws that leave the safe set of anything else, or land within
+    the goal tolerance, or from which the goal is unreachable, are redrawn (up to 32 times;
+    then the scene's own start is kept).
+    None (the default) keeps the scene generator's start."""
+    start_speed: float = 0.0
+    """AUV only: initial surge speed uniform in ``[0, start_speed]`` m/s (default: at rest)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -70,6 +80,17 @@ class NavEnvConfig(EnvConfig):
             raise ValueError(f"current_max must be >= 0, got {self.current_max}")
         if self.robot == "unicycle" and self.current_max > 0:
             raise ValueError("current_max applies to robot='auv' only; set it to 0")
+        if self.approach_start is not None:
+            gap = tuple(float(g) for g in self.approach_start)
+            if len(gap) != 2 or not 0 <= gap[0] <= gap[1]:
+                raise ValueError("approach_start must be (gap_low, gap_high) with "
+                                 f"0 <= gap_low <= gap_high, got {self.approach_start}")
+            object.__setattr__(self, "approach_start", gap)
+        if not self.start_speed >= 0:
+            raise ValueError(f"start_speed must be >= 0, got {self.start_speed}")
+        if self.robot == "unicycle" and self.start_speed > 0:
+            raise ValueError("start_speed applies to robot='auv' only (the unicycle has no "
+                             "velocity state); set it to 0")
 
 
 class NavSim(BatchSim):
@@ -120,6 +141,8 @@ class NavSim(BatchSim):
         self._published.clear()
         for i, rng in zip(rows, rngs, strict=True):
             scene = generate_scene(cfg.scene, rng)
+            if cfg.approach_start is not None:
+                scene = _approach_start(scene, cfg.approach_start, rng)
             self.scenes[i] = scene
             k = len(scene.obstacles)
             self.circles[i] = 0.0
@@ -129,6 +152,8 @@ class NavSim(BatchSim):
             self.goals[i] = scene.goal
             self.states[i] = 0.0
             self.states[i, :3] = scene.start
+            if cfg.start_speed > 0:
+                self.states[i, 3] = rng.uniform(0.0, cfg.start_speed)
             self.last_action[i] = 0.0
             if cfg.current_max > 0:
                 speed = rng.uniform(0.0, cfg.current_max)
@@ -215,6 +240,30 @@ class NavSim(BatchSim):
         ranges = self._exact_sensor.scan(pose, self.circles[i], self.bounds[i],
                                          mask=self.mask[i])
         return render_nav(self.scenes[i], pose, ranges, cfg.sensor.angles(), trace[:, :2])
+
+
+def _approach_start(scene: Scene, gap: tuple[float, float], rng) -> Scene:
+    """``scene`` with its start moved next to an obstacle (``NavEnvConfig.approach_start``)."""
+    obs = scene.obstacles
+    if len(obs) == 0:
+        return scene
+    keep = scene.robot_radius + scene.safety_margin
+    xmin, xmax, ymin, ymax = scene.bounds
+    for _ in range(32):
+        cx, cy, r = obs[rng.integers(len(obs))]
+        phi = rng.uniform(-np.pi, np.pi)
+        d = r + keep + rng.uniform(*gap)
+        p = np.array([cx + d * np.cos(phi), cy + d * np.sin(phi)])
+        h_obs = np.hypot(*(obs[:, :2] - p).T) - obs[:, 2] - keep
+        h_wall = min(p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1]) - keep
+        if (h_obs.min() >= 0 and h_wall >= 0
+                and np.hypot(*(p - scene.goal)) > scene.goal_tolerance):
+            heading = phi + np.pi + rng.uniform(-np.pi / 6, np.pi / 6)
+            heading = (heading + np.pi) % (2 * np.pi) - np.pi
+            moved = dataclasses.replace(scene, start=np.array([p[0], p[1], heading]))
+            if np.isfinite(moved.shortest_path_length()):
+                return moved
+    return scene
 
 
 _NAV2D = NavEnvConfig()

@@ -164,3 +164,44 @@ def test_probe_reproduces_observations_and_leaves_the_episode_alone(env_id):
         np.testing.assert_allclose(p_obs[0], obs, atol=1e-6)
     obs2, *_ = env.step(np.zeros(env.action_space.shape, dtype=np.float32))
     assert np.all(np.isfinite(obs2))
+
+
+@pytest.mark.parametrize("env_id,gap", [("safenav/Nav2D-v0", (0.0, 0.5)),
+                                        ("safenav/AUV2D-v0", (0.2, 1.0))])
+def test_approach_start_places_the_robot_near_an_obstacle_facing_it(env_id, gap):
+    opts = {"approach_start": gap}
+    if env_id == "safenav/AUV2D-v0":
+        opts["start_speed"] = 1.0
+    env = gym.make(env_id, **opts)
+    base = env.unwrapped
+    speeds = []
+    for seed in range(30):
+        env.reset(seed=seed)
+        scene, x = base.scene, base.sim.states[0]
+        np.testing.assert_allclose(x[:3], scene.start)
+        assert np.isfinite(scene.shortest_path_length())
+        h = base.sim.h[0]
+        assert 0.0 <= h <= gap[1] + 1e-9
+        # Some obstacle's safe set is a drawn gap away, and the robot faces it (+-30 deg).
+        hj = (np.hypot(*(scene.obstacles[:, :2] - x[:2]).T) - scene.obstacles[:, 2]
+              - scene.inflation)
+        bearing = np.arctan2(*(scene.obstacles[:, 1::-1] - x[1::-1]).T) - x[2]
+        bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+        assert np.any((hj >= gap[0] - 1e-9) & (hj <= gap[1] + 1e-9)
+                      & (np.abs(bearing) <= np.pi / 6 + 1e-9))
+        if x.shape[0] > 3:
+            speeds.append(x[3])
+    if speeds:
+        assert 0.0 <= min(speeds) and max(speeds) <= 1.0 and np.ptp(speeds) > 0.3
+    # Off by default: the same seed gives the generator's own start.
+    plain = gym.make(env_id)
+    plain.reset(seed=0)
+    env.reset(seed=0)
+    assert not np.allclose(plain.unwrapped.scene.start, env.unwrapped.scene.start)
+
+
+def test_start_options_are_validated():
+    with pytest.raises(ValueError, match="approach_start must be"):
+        gym.make("safenav/Nav2D-v0", approach_start=(1.0, 0.5))
+    with pytest.raises(ValueError, match="start_speed applies to robot='auv' only"):
+        gym.make("safenav/Nav2D-v0", start_speed=0.5)
