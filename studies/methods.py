@@ -189,24 +189,35 @@ class StochasticPolicy:
     """
 
     def __init__(self, env, checkpoint: str | Path) -> None:
-        import torch
-
         import learners
+        from learners.networks import LOG_STD_MAX, LOG_STD_MIN
 
-        self._torch = torch
-        self.actor = learners.load_critic(checkpoint).actor
+        actor = learners.load_critic(checkpoint).actor
+        # numpy copies of the layers: a per-step torch call costs ~10 ms in a loaded worker
+        # (thread start-up), the same forward pass in numpy ~20 us.
+        self._trunk = [(m.weight.detach().double().numpy(), m.bias.detach().double().numpy())
+                       for m in actor.trunk if hasattr(m, "weight")]
+        self._mean = (actor.mean.weight.detach().double().numpy(),
+                      actor.mean.bias.detach().double().numpy())
+        self._log_std = (actor.log_std.weight.detach().double().numpy(),
+                         actor.log_std.bias.detach().double().numpy())
+        self._log_std_range = (LOG_STD_MIN, LOG_STD_MAX)
         self.act_dim = int(env.action_space.shape[0])
-        self._gen = torch.Generator().manual_seed(0)
+        self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int | None = None) -> None:
-        self._gen = self._torch.Generator().manual_seed(0 if seed is None else int(seed))
+        self._rng = np.random.default_rng(0 if seed is None else int(seed))
 
     def act(self, obs, info) -> np.ndarray:
-        torch = self._torch
-        with torch.no_grad():
-            noise = torch.randn(1, self.act_dim, generator=self._gen, dtype=torch.float64)
-            a, _ = self.actor.sample(torch.as_tensor(np.asarray(obs)[None]), noise)
-        return a[0].numpy().astype(np.float32)
+        """``tanh(mu(s) + sigma(s) * noise)``, as ``learners.networks.Actor.sample``."""
+        x = np.asarray(obs, dtype=float)
+        for w, b in self._trunk:
+            x = np.maximum(w @ x + b, 0.0)
+        mu = self._mean[0] @ x + self._mean[1]
+        lo, hi = self._log_std_range
+        log_std = lo + 0.5 * (hi - lo) * (np.tanh(self._log_std[0] @ x + self._log_std[1]) + 1)
+        noise = self._rng.standard_normal(self.act_dim)
+        return np.tanh(mu + np.exp(log_std) * noise).astype(np.float32)
 
 
 class Reseeded:
