@@ -35,12 +35,18 @@ _NAV = "safenav/Nav2D-v0"
 _AUV = "safenav/AUV2D-v0"
 _CARTPOLE = "safenav/CartPoleSafe-v0"
 
+# CartPole's 60k steps give ~15k updates; with the default Polyak factor (0.005) the
+# target critics then complete only ~75 effective backups, so V1 cannot see a collision
+# more than ~75 steps (1.5 s) ahead and the policy drifts into the cart bound. tau = 0.02
+# restores a ~300-step horizon within the same budget.
+_EXTRA = {_NAV: {}, _AUV: {}, _CARTPOLE: {"tau": 0.02}}
+_STEPS = {_NAV: 200_000, _AUV: 200_000, _CARTPOLE: 60_000}
+
 RECIPES: dict[tuple[str, str], dict] = {
     # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5), so
     # it *is* CAC's intermediate policy pi_safe trained on its own.
-    **{(env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps}
-       for env, steps in ((_NAV, 200_000), (_AUV, 200_000), (_CARTPOLE, 60_000))
-       for m in METHODS},
+    (env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps, **_EXTRA[env]}
+    for env, steps in _STEPS.items() for m in METHODS
 }
 """The training configuration of every shipped policy (TrainConfig fields)."""
 
@@ -64,8 +70,10 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     log.iloc[::LOG_STRIDE].to_csv(dest / "log.csv", index=False)
     config = json.loads((run_dir / "config.json").read_text())
     summary = json.loads((run_dir / "summary.json").read_text())
+    extra = "".join(f" --{k.replace('_', '-')} {config[k]}" for k in RECIPES.get(
+        (env_id, method), {}) if k not in ("seed", "steps"))
     command = (f"python -m learners.train --env {env_id} --method {method} "
-               f"--seed {config['seed']} --steps {config['steps']} --out DIR")
+               f"--seed {config['seed']} --steps {config['steps']}{extra} --out DIR")
     versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
     (dest / "README.md").write_text(
         f"# {env_id} — {method}\n\n"

@@ -92,7 +92,21 @@ def configure(default: EnvConfig, config: EnvConfig | None, overrides: dict[str,
         raise ValueError(
             f"unknown option(s) {unknown} for {type(base).__name__}; known: {sorted(known)}"
         )
-    return dataclasses.replace(base, **overrides) if overrides else base
+    if not overrides:
+        return base
+    fields = dict(overrides)
+    for k, v in overrides.items():
+        # A dict for a dataclass-valued field (e.g. sensor={"fov": ...}) replaces those of
+        # its fields and keeps the rest of the current value.
+        current = getattr(base, k)
+        if isinstance(v, dict) and dataclasses.is_dataclass(current):
+            sub = {f.name for f in dataclasses.fields(current)}
+            bad = sorted(set(v) - sub)
+            if bad:
+                raise ValueError(f"unknown option(s) {bad} for {k} "
+                                 f"({type(current).__name__}); known: {sorted(sub)}")
+            fields[k] = dataclasses.replace(current, **v)
+    return dataclasses.replace(base, **fields)
 
 
 class StepBatch(dict):

@@ -205,3 +205,11 @@ def test_start_options_are_validated():
         gym.make("safenav/Nav2D-v0", approach_start=(1.0, 0.5))
     with pytest.raises(ValueError, match="start_speed applies to robot='auv' only"):
         gym.make("safenav/Nav2D-v0", start_speed=0.5)
+
+
+def test_nested_options_replace_fields_of_a_dataclass_option():
+    env = gym.make("safenav/AUV2D-v0", sensor={"fov": 2.0})
+    sensor = env.unwrapped.config.sensor
+    assert sensor.fov == 2.0 and sensor.n_beams == 9 and sensor.noise_std == 0.05
+    with pytest.raises(ValueError, match=r"unknown option\(s\) \['beams'\] for sensor"):
+        gym.make("safenav/AUV2D-v0", sensor={"beams": 3})
