@@ -50,6 +50,16 @@ def test_every_shipped_policy_loads_and_runs(env_id, method):
     assert (env_id, method) in RECIPES
 
 
+@pytest.mark.parametrize(("env_id", "method"), shipped())
+def test_every_shipped_policy_was_trained_by_its_recipe(env_id, method):
+    import json
+
+    config = json.loads((learners.pretrained(env_id, method) / "config.json").read_text())
+    assert config["env_id"] == env_id and config["method"] == method
+    for key, value in RECIPES[(env_id, method)].items():
+        assert config[key] == value, f"{env_id} {method}: {key} {config[key]} != recipe {value}"
+
+
 def test_missing_pretrained_names_what_exists_and_how_to_train():
     with pytest.raises(FileNotFoundError, match=r"shipped: .*learners\.reproduce"):
         learners.pretrained("safenav/NoSuchEnv-v0", "cac")
