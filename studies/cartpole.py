@@ -3,7 +3,8 @@
     python -m studies.cartpole [--config FILE] [--train-missing] [--episodes N]
 
 Evaluates the Stage-1 policy (``safety_only``: the intermediate safe policy), the final
-CAC policy (``cac``) and the LQR ``nominal`` reference on ``safenav/CartPoleSafe-v0``
+CAC policy (``cac``), the other learned baselines (``goal_only``, ``balanced``,
+``unrestricted``) and the LQR ``nominal`` reference on ``safenav/CartPoleSafe-v0``
 (``studies/configs/cartpole.toml``). Reported per method: episodes that stayed inside the
 bounds ``|x| <= x_max, |theta| <= theta_max`` (no ``collision`` outcome, ``min_h >= 0``),
 success (``|x - target| <= goal_tolerance`` at the time limit) and the final distance to
