@@ -39,8 +39,11 @@ _CARTPOLE = "safenav/CartPoleSafe-v0"
 # target critics then complete only ~75 effective backups, so V1 cannot see a collision
 # more than ~75 steps (1.5 s) ahead and the policy drifts into the cart bound. tau = 0.02
 # restores a ~300-step horizon within the same budget.
-_EXTRA = {_NAV: {}, _AUV: {}, _CARTPOLE: {"tau": 0.02}}
-_STEPS = {_NAV: 200_000, _AUV: 200_000, _CARTPOLE: 60_000}
+# AUV2D: 600-step episodes in a 20 m basin, so 200k steps from 8 environments are only
+# ~330 episodes; with 32 environments the same ~50k updates (the same wall time) see four
+# times the episodes, and tau = 0.02 as for CartPole.
+_EXTRA = {_NAV: {}, _AUV: {"num_envs": 32, "tau": 0.02}, _CARTPOLE: {"tau": 0.02}}
+_STEPS = {_NAV: 200_000, _AUV: 800_000, _CARTPOLE: 60_000}
 
 RECIPES: dict[tuple[str, str], dict] = {
     # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5), so

@@ -255,12 +255,17 @@ class AUV3DOF(ControlAffineModel):
 
     with ``m11 = m - X_udot`` etc. Sway is unactuated. The position barrier therefore has
     relative degree 2 in the forces (controllers handle this; see ``controllers``).
+
+    The input box is symmetric by default (surge force in ``[-7, 7]`` N, yaw moment in
+    ``[-5, 5]`` N m), so that an environment's zero normalised action is zero thrust. (An
+    earlier asymmetric ``[-10, 7]`` N range mapped the zero action to -1.5 N: a learned
+    policy that "does little" then drifted backwards, blind behind its forward sonar.)
     """
 
     state_names = ("x", "y", "psi", "u", "v", "r")
     control_names = ("tau_u", "tau_r")
 
-    def __init__(self, params: AUVParams | None = None, tau_u_range=(-10.0, 7.0),
+    def __init__(self, params: AUVParams | None = None, tau_u_range=(-7.0, 7.0),
                  tau_r_max: float = 5.0, dt: float = 0.1, substeps: int = 1) -> None:
         super().__init__((tau_u_range[0], -tau_r_max), (tau_u_range[1], tau_r_max), dt, substeps)
         self.params = params if params is not None else AUVParams()

@@ -109,7 +109,7 @@ def test_agrees_with_cvxpy_osqp(env_id, seed):
     flt = CBFQPFilter(model, barrier, passthrough=False)
     rng = np.random.default_rng(20 + seed)
     compared = 0
-    for x in random_states(model, barrier, scene, rng, 40):
+    for x in random_states(model, barrier, scene, rng, 60):  # some AUV states cannot brake in time
         u_nom = rng.uniform(model.u_low, model.u_high)
         res = flt.filter(x, u_nom)
         status, u_ref = reference_qp(flt.cbf_rows(x), flt.W, u_nom, model)
