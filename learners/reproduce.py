@@ -46,8 +46,10 @@ _EXTRA = {_NAV: {}, _AUV: {"num_envs": 32, "tau": 0.02}, _CARTPOLE: {"tau": 0.02
 _STEPS = {_NAV: 200_000, _AUV: 800_000, _CARTPOLE: 60_000}
 
 RECIPES: dict[tuple[str, str], dict] = {
-    # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5), so
-    # it *is* CAC's intermediate policy pi_safe trained on its own.
+    # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5):
+    # CAC's intermediate policy pi_safe, trained on its own (the same algorithm and budget,
+    # not the same bits: CAC also initialises its task critic from the shared torch
+    # generator, so the two runs draw different action noise from the first update on).
     (env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps, **_EXTRA[env]}
     for env, steps in _STEPS.items() for m in METHODS
 }
