@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce clean-venv
+.PHONY: demo test test-all lint bench reproduce results clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -34,6 +34,16 @@ bench: $(STAMP)
 	$(VPY) -m studies.bench_env
 	$(VPY) -m studies.bench_controllers
 	$(VPY) -m studies.bench_restricted
+
+# Retrain and reinstall every shipped policy (learners/pretrained/), two at a time.
+reproduce: $(STAMP)
+	$(VPY) -m learners.reproduce
+
+# The README's results: 500-scene comparison, calibration, CartPole.
+results: $(STAMP)
+	$(VPY) -m studies.compare --full --out results/compare_full
+	$(VPY) -m studies.calibration
+	$(VPY) -m studies.cartpole
 
 clean-venv:
 	rm -rf $(VENV)
