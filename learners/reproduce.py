@@ -27,7 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from learners.checkpoint import PRETRAINED_DIR, package_versions, slim_checkpoint
-from learners.config import METHODS
+from learners.config import METHODS, TWO_STAGE
 
 __all__ = ["RECIPES", "install", "reproduce"]
 
@@ -45,12 +45,18 @@ _CARTPOLE = "safenav/CartPoleSafe-v0"
 _EXTRA = {_NAV: {}, _AUV: {"num_envs": 32, "tau": 0.02}, _CARTPOLE: {"tau": 0.02}}
 _STEPS = {_NAV: 200_000, _AUV: 800_000, _CARTPOLE: 60_000}
 
+# CartPole's two-stage methods: Stage 1 is safety_only's 30k steps and Stage 2 gets the
+# 60k steps that goal_only trains for (with stage1_fraction 0.5 of 60k, CAC's final policy
+# ended 0.10-0.11 m from the target, at the edge of the 0.1 m tolerance).
+_TWO_STAGE = {_CARTPOLE: {"steps": 90_000, "stage1_fraction": 1 / 3}}
+
 RECIPES: dict[tuple[str, str], dict] = {
     # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5):
     # CAC's intermediate policy pi_safe, trained on its own (the same algorithm and budget,
     # not the same bits: CAC also initialises its task critic from the shared torch
     # generator, so the two runs draw different action noise from the first update on).
-    (env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps, **_EXTRA[env]}
+    (env, m): {"seed": 0, "steps": steps // 2 if m == "safety_only" else steps, **_EXTRA[env],
+               **(_TWO_STAGE.get(env, {}) if m in TWO_STAGE else {})}
     for env, steps in _STEPS.items() for m in METHODS
 }
 """The training configuration of every shipped policy (TrainConfig fields)."""
