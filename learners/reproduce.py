@@ -14,6 +14,7 @@ recipe selected, this trains from scratch with :func:`learners.train` into
 
     python -m learners.reproduce                        # every recipe, 2 at a time
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
+    python -m learners.reproduce --summary              # training cost of what is shipped
 """
 
 from __future__ import annotations
@@ -121,6 +122,23 @@ def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2) ->
         return list(pool.map(_train_one, todo))
 
 
+def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
+    """Training cost and final training-window rates of every shipped policy (summary.json)."""
+    from learners.checkpoint import shipped
+
+    rows = []
+    for env_id, method in shipped():
+        d = root / _slug(env_id) / method
+        s = json.loads((d / "summary.json").read_text())
+        rows.append({"env": env_id.split("/")[-1], "method": method,
+                     "env steps": s["env_steps"], "updates": s["updates"],
+                     "wall min": round(s["wall_s"] / 60, 1),
+                     "env steps/s": round(s["env_steps_per_s"]),
+                     "updates/s": round(s["overall_updates_per_s"], 1),
+                     "train success": s["success_rate"], "train collision": s["collision_rate"]})
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", action="append", dest="envs",
@@ -128,7 +146,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--work", type=Path, default=Path("runs/reproduce"))
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--summary", action="store_true",
+                    help="print the training cost of every shipped policy and exit")
     args = ap.parse_args(argv)
+    if args.summary:
+        t = summary_table()
+        print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))
+        for row in t.itertuples(index=False):
+            print("| " + " | ".join(str(v) for v in row) + " |")
+        return
     envs = args.envs or sorted({e for e, _ in RECIPES})
     for dest in reproduce(envs, args.methods.split(","), args.work, args.jobs):
         print(f"installed {dest}")

@@ -81,3 +81,11 @@ def test_short_safety_training_reaches_the_documented_bar(tmp_path):
     log = pd.read_csv(tmp_path / "log.csv")
     assert summary["collision_rate"] <= 0.25
     assert log.certificate_mean.iloc[-500:].mean() >= 0.3
+
+
+def test_summary_lists_every_shipped_policy_with_its_cost():
+    from learners.reproduce import summary_table
+
+    t = summary_table()
+    assert len(t) == len(shipped())
+    assert (t.updates > 0).all() and (t["wall min"] > 0).all()
