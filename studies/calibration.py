@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+import safenav
 from studies.runner import add_backend_args, run_study
 from studies.spec import RunSpec, coerce_env_options, load_study
 from studies.stats import auroc, bootstrap_corr, expected_calibration_error, pearson, spearman
@@ -157,7 +158,9 @@ def analyse(study, rows: pd.DataFrame, out: Path, heatmaps: int = 1,
         stats[key] = calibration_stats(ps, r, np.random.default_rng(0))
         stats[key]["gamma"] = critic.gamma
         stats[key]["v1_target_action"] = critic.config.v1_target_action
-        for s in study.episode_seeds[:heatmaps]:
+        # V1 heatmaps over a workspace: navigation envs only (CartPole has no scene).
+        has_scene = hasattr(safenav.env_class(spec.env_id).default_config, "scene")
+        for s in study.episode_seeds[:heatmaps if has_scene else 0]:
             hm = heatmap(spec, s, critic)
             meta = {"env": spec.env_id, "method": spec.method, "seed": int(s)}
             name = f"heatmap_{spec.env_id.split('/')[-1]}_{spec.method}"
