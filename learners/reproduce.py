@@ -40,15 +40,15 @@ _CARTPOLE = "safenav/CartPoleSafe-v0"
 # target critics then complete only ~75 effective backups, so V1 cannot see a collision
 # more than ~75 steps (1.5 s) ahead and the policy drifts into the cart bound. tau = 0.02
 # restores a ~300-step horizon within the same budget.
-# AUV2D: 600-step episodes in a 20 m basin, so 200k steps from 8 environments are only
-# ~330 episodes; with 32 environments the same ~50k updates (the same wall time) see four
+# AUV2D: 600-step episodes in a 20 m basin, so 200k steps from 8 environments are only a
+# few hundred episodes; with 32 environments the same ~50k updates (the same wall time) see four
 # times the episodes, and tau = 0.02 as for CartPole.
 _EXTRA = {_NAV: {}, _AUV: {"num_envs": 32, "tau": 0.02}, _CARTPOLE: {"tau": 0.02}}
 _STEPS = {_NAV: 200_000, _AUV: 800_000, _CARTPOLE: 60_000}
 
 # CartPole's two-stage methods: Stage 1 is safety_only's 30k steps and Stage 2 gets the
 # 60k steps that goal_only trains for (with stage1_fraction 0.5 of 60k, CAC's final policy
-# ended 0.10-0.11 m from the target, at the edge of the 0.1 m tolerance).
+# stopped at the edge of the 0.1 m target tolerance on validation episodes).
 _TWO_STAGE = {_CARTPOLE: {"steps": 90_000, "stage1_fraction": 1 / 3}}
 
 RECIPES: dict[tuple[str, str], dict] = {
@@ -135,8 +135,24 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
                      "wall min": round(s["wall_s"] / 60, 1),
                      "env steps/s": round(s["env_steps_per_s"]),
                      "updates/s": round(s["overall_updates_per_s"], 1),
-                     "train success": s["success_rate"], "train collision": s["collision_rate"]})
+                     "train success": s["success_rate"], "train collision": s["collision_rate"],
+                     **stage2_diagnostics(pd.read_csv(d / "log.csv"))})
     return pd.DataFrame(rows)
+
+
+def stage2_diagnostics(log: pd.DataFrame, tail: int = 20) -> dict[str, float]:
+    """What Stage 2 did to the certificate, from a (shipped, every-50th-row) log: the mean
+    certificate over the last ``tail`` logged rows of each stage, the share of Stage-2 rows
+    with ``step . g1 < -1e-8`` (below round-off), the mean ``cos(g1, g2)``. NaN for
+    single-stage methods."""
+    s1, s2 = log[log.stage == "stage1"], log[log.stage == "stage2"]
+    if s1.empty or s2.empty:
+        return dict.fromkeys(("cert end S1", "cert end S2", "S2 step.g1<0", "S2 cos(g1,g2)"),
+                             float("nan"))
+    return {"cert end S1": round(s1.certificate_mean.iloc[-tail:].mean(), 2),
+            "cert end S2": round(s2.certificate_mean.iloc[-tail:].mean(), 2),
+            "S2 step.g1<0": round(float((s2.step_dot_g1 < -1e-8).mean()), 2),
+            "S2 cos(g1,g2)": round(s2.cos_g1_g2.mean(), 3)}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -193,8 +193,8 @@ class StochasticPolicy:
         from learners.networks import LOG_STD_MAX, LOG_STD_MIN
 
         actor = learners.load_critic(checkpoint).actor
-        # numpy copies of the layers: a per-step torch call costs ~10 ms in a loaded worker
-        # (thread start-up), the same forward pass in numpy ~20 us.
+        # numpy copies of the layers: per-step torch calls made the study's rollouts orders
+        # of magnitude slower than the numpy deterministic policy (compare mean_step_ms).
         self._trunk = [(m.weight.detach().double().numpy(), m.bias.detach().double().numpy())
                        for m in actor.trunk if hasattr(m, "weight")]
         self._mean = (actor.mean.weight.detach().double().numpy(),

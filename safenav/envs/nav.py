@@ -247,17 +247,13 @@ def _approach_start(scene: Scene, gap: tuple[float, float], rng) -> Scene:
     obs = scene.obstacles
     if len(obs) == 0:
         return scene
-    keep = scene.robot_radius + scene.safety_margin
-    xmin, xmax, ymin, ymax = scene.bounds
     for _ in range(32):
         cx, cy, r = obs[rng.integers(len(obs))]
         phi = rng.uniform(-np.pi, np.pi)
-        d = r + keep + rng.uniform(*gap)
+        d = r + scene.inflation + rng.uniform(*gap)
         p = np.array([cx + d * np.cos(phi), cy + d * np.sin(phi)])
-        h_obs = np.hypot(*(obs[:, :2] - p).T) - obs[:, 2] - keep
-        h_wall = min(p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1]) - keep
-        if (h_obs.min() >= 0 and h_wall >= 0
-                and np.hypot(*(p - scene.goal)) > scene.goal_tolerance):
+        h = nav_clearance(p, obs, scene.bounds, scene.robot_radius).min() - scene.safety_margin
+        if h >= 0 and np.hypot(*(p - scene.goal)) > scene.goal_tolerance:
             heading = phi + np.pi + rng.uniform(-np.pi / 6, np.pi / 6)
             heading = (heading + np.pi) % (2 * np.pi) - np.pi
             moved = dataclasses.replace(scene, start=np.array([p[0], p[1], heading]))

@@ -89,3 +89,7 @@ def test_summary_lists_every_shipped_policy_with_its_cost():
     t = summary_table()
     assert len(t) == len(shipped())
     assert (t.updates > 0).all() and (t["wall min"] > 0).all()
+    two = t.method.isin(["cac", "unrestricted"])
+    assert t.loc[two, "cert end S2"].notna().all() and t.loc[~two, "cert end S2"].isna().all()
+    # Eq. (3): no logged CAC step lowers the certificate to first order.
+    assert (t.loc[t.method == "cac", "S2 step.g1<0"] == 0).all()
