@@ -87,7 +87,8 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any]) -> Path:
+def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
+                pretrained: bool = True, variant: str = "default") -> Path:
     from studies.spec import StudyError
 
     if method in table and env_id in table[method]:
@@ -102,6 +103,12 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any]) -> P
             raise StudyError(f"missing checkpoint for {method} on {env_id}: {str(path)!r} "
                              f"does not exist")
         return path.resolve()
+    if not pretrained:
+        raise Unavailable(f"no checkpoint for {method} on {env_id} in variant {variant!r}: the "
+                          f"variant trains its own policy (a 'train' table or retrain = true), "
+                          f"so the shipped learners.pretrained policy does not apply; name one "
+                          f"in the variant's checkpoints table or run with --train-missing",
+                          (env_id, method))
     try:
         learners = importlib.import_module("learners")
     except ImportError as e:  # pragma: no cover - learners is part of the project
@@ -118,8 +125,11 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any]) -> P
                           f"says: {e}", (env_id, method)) from None
 
 
-def resolve(spec, checkpoints: dict[str, Any]):
-    """``spec`` with its checkpoint resolved (learned methods); raises :class:`Unavailable`."""
+def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True):
+    """``spec`` with its checkpoint resolved (learned methods); raises :class:`Unavailable`.
+
+    ``pretrained=False``: only ``checkpoints`` may supply it (a variant that trains its own).
+    """
     base = learned_part(spec.method)
     if base is None:
         _require_controller(spec.method)
@@ -127,7 +137,7 @@ def resolve(spec, checkpoints: dict[str, Any]):
     _require_controller("policy")
     if spec.method.endswith(SHIELD_SUFFIX):
         _require_controller("shielded")
-    path = _checkpoint(base, spec.env_id, spec.seed, checkpoints)
+    path = _checkpoint(base, spec.env_id, spec.seed, checkpoints, pretrained, spec.variant)
     return dataclasses.replace(spec, checkpoint=str(path), checkpoint_sha256=_sha256(path))
 
 

@@ -35,9 +35,16 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     methods = ["cbf_qp", "mpc_cbf"]   #   to some envs / methods
     checkpoints = { balanced = { "safenav/Nav2D-v0" = "runs/w25" } }  # this variant's own
     train = { mix_weight = 0.25 }     # TrainConfig overrides for studies that train them
+    retrain = true                    # the variant's env_options change training too
 
     [profiles.full]                   # --profile full (compare --full): overrides of [study]
     episodes = 500
+
+A variant with a ``train`` table or ``retrain = true`` needs a policy of its own for each
+learned method: its ``checkpoints`` table, or one trained by ``--train-missing``; it never
+falls back to ``learners.pretrained`` (whose policies were trained without the variant's
+changes). Without either, a variant's ``env_options`` only change the evaluation (e.g. a
+robustness study's sensor noise on the shipped policy).
 
 Errors are :class:`StudyError`, raised while loading, naming the file and the problem.
 """
@@ -62,7 +69,7 @@ _STUDY_KEYS = {"name", "description", "envs", "methods", "seeds", "episodes", "e
 _TOP_KEYS = {"study", "env_options", "method_options", "checkpoints", "variants", "profiles",
              "train"}
 _VARIANT_KEYS = {"name", "env_options", "method_options", "model_scale", "envs", "methods",
-                 "checkpoints", "train"}
+                 "checkpoints", "train", "retrain"}
 
 
 class StudyError(ValueError):
@@ -314,6 +321,8 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
             for x in _as_list(v.get(key, []), f"{vw}.{key}"):
                 if x not in allowed:
                     _fail(vw, f"unknown {key[:-1]} {x!r}; known: {allowed}")
+        if not isinstance(v.get("retrain", False), bool):
+            _fail(vw, f"retrain must be true or false, got {v['retrain']!r}")
         for k, s in v.get("model_scale", {}).items():
             if not isinstance(s, int | float) or not s > 0:
                 _fail(vw, f"model_scale.{k} must be a positive factor, got {s!r}")
@@ -341,11 +350,12 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                 v_ckpts = _deep_merge(
                     _deep_merge((variant_checkpoints or {}).get(v["name"], {}), ckpts),
                     v.get("checkpoints", {}))
+                own = bool(v.get("train")) or v.get("retrain", False)
                 for s in seeds:
                     spec = RunSpec(env_id, method, v["name"], s, raw_env, m_opts,
                                    dict(v.get("model_scale", {})))
                     try:
-                        spec = M.resolve(spec, v_ckpts)
+                        spec = M.resolve(spec, v_ckpts, pretrained=not own)
                         if check_build and (env_id, method, v["name"], spec.checkpoint) \
                                 not in built:
                             M.check_buildable(spec)

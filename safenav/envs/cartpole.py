@@ -10,7 +10,8 @@ stayed safe, is a success.
 
 Observation (clipped to [-1, 1]): ``x / x_max``, ``xdot / 3``, ``theta / theta_max``,
 ``thetadot / 3``, ``(target - x) / (2 x_max)``. Action: ``[-1, 1]`` scaled to a force of
-at most ``force_max`` N. Start: every state component uniform in ``[-0.05, 0.05]``.
+at most ``force_max`` N. Start: every state component uniform in ``[-0.05, 0.05]``
+(``init_noise``), or per component in ``[-w_i, w_i]`` (``init_box``).
 """
 
 from __future__ import annotations
@@ -45,7 +46,10 @@ class CartPoleEnvConfig(EnvConfig):
     force_max: float = 10.0
     """Largest force magnitude, N."""
     init_noise: float = 0.05
-    """Half-width of the uniform initial-state distribution."""
+    """Half-width of the uniform initial-state distribution (every component)."""
+    init_box: tuple[float, float, float, float] | None = None
+    """Per-component half-widths ``(x, xdot, theta, thetadot)`` of the uniform start; when
+    set it replaces ``init_noise`` (e.g. risky starts: the pole already falling)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -57,6 +61,16 @@ class CartPoleEnvConfig(EnvConfig):
         if not 0 <= self.init_noise < min(self.x_max, self.theta_max):
             raise ValueError(f"init_noise must be in [0, min(x_max, theta_max)), got "
                              f"{self.init_noise}")
+        if self.init_box is not None:
+            box = tuple(float(w) for w in self.init_box)
+            if len(box) != 4 or not all(np.isfinite(w) and w >= 0 for w in box):
+                raise ValueError(f"init_box must be 4 finite half-widths >= 0 (x, xdot, theta, "
+                                 f"thetadot), got {self.init_box}")
+            if not (box[0] < self.x_max and box[2] < self.theta_max):
+                raise ValueError(f"init_box must start inside the safe set: x half-width < "
+                                 f"x_max = {self.x_max} and theta half-width < theta_max = "
+                                 f"{self.theta_max}; got {self.init_box}")
+            object.__setattr__(self, "init_box", box)
 
 
 class CartPoleSim(BatchSim):
@@ -86,7 +100,8 @@ class CartPoleSim(BatchSim):
         return np.clip(u / self.config.force_max, -1.0, 1.0)
 
     def start_rows(self, rows, rngs) -> None:
-        w = self.config.init_noise
+        c = self.config
+        w = np.full(4, c.init_noise) if c.init_box is None else np.asarray(c.init_box)
         for i, rng in zip(rows, rngs, strict=True):
             self.states[i] = rng.uniform(-w, w, size=4)
             self._starts[i] = self.states[i]

@@ -213,3 +213,18 @@ def test_nested_options_replace_fields_of_a_dataclass_option():
     assert sensor.fov == 2.0 and sensor.n_beams == 9 and sensor.noise_std == 0.05
     with pytest.raises(ValueError, match=r"unknown option\(s\) \['beams'\] for sensor"):
         gym.make("safenav/AUV2D-v0", sensor={"beams": 3})
+
+
+def test_cartpole_init_box_draws_each_component_from_its_own_width():
+    box = (1.0, 0.5, 0.15, 1.5)
+    env = gym.make("safenav/CartPoleSafe-v0", init_box=list(box))
+    starts = np.array([env.reset(seed=s)[1]["state"] for s in range(300)])
+    assert np.all(np.abs(starts) <= np.array(box))
+    # each component fills its own width (not init_noise's 0.05 for all)
+    assert np.all(np.abs(starts).max(axis=0) > 0.9 * np.array(box))
+    plain = gym.make("safenav/CartPoleSafe-v0")
+    assert np.all(np.abs(plain.reset(seed=0)[1]["state"]) <= 0.05)
+    with pytest.raises(ValueError, match="init_box must start inside the safe set"):
+        gym.make("safenav/CartPoleSafe-v0", init_box=(1.0, 0.0, 0.3, 0.0))
+    with pytest.raises(ValueError, match="init_box must be 4 finite half-widths"):
+        gym.make("safenav/CartPoleSafe-v0", init_box=(1.0, 0.0, 0.1))

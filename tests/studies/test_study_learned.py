@@ -127,6 +127,7 @@ name = "default"
 [[variants]]
 name = "alpha0=0.2"
 env_options = {{ alpha0 = 0.2 }}
+retrain = true
 """)
     out = tmp_path / "abl"
     argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
@@ -137,6 +138,34 @@ env_options = {{ alpha0 = 0.2 }}
                           "config.json").read_text())
     assert trained["env_kwargs"]["alpha0"] == 0.2 and trained["env_kwargs"]["max_steps"] == 40
     assert (out / "table.md").exists() and (out / "figures" / "ablations_Nav2D-v0.png").exists()
+
+
+def test_a_variant_that_trains_never_falls_back_to_the_shipped_policy():
+    """Variants with `train` or `retrain` need their own policy, even where one is shipped."""
+    text = f"""
+[study]
+envs = ["{NAV}"]
+methods = ["cac"]
+episodes = 1
+[[variants]]
+name = "default"
+[[variants]]
+name = "delta=0.1"
+train = {{ delta = 0.1 }}
+[[variants]]
+name = "alpha0=0.2"
+env_options = {{ alpha0 = 0.2 }}
+retrain = true
+[[variants]]
+name = "noisy"
+env_options = {{ sensor = {{ noise_std = 0.05 }} }}
+"""
+    study = parse_study(text, skip_unavailable=True, check_build=False)
+    assert [r.variant for r in study.runs] == ["default", "noisy"]  # the shipped cac
+    assert study.missing_by_variant == (("delta=0.1", NAV, "cac"), ("alpha0=0.2", NAV, "cac"))
+    assert any("trains its own policy" in why for _, why in study.skipped)
+    with pytest.raises(StudyError, match="retrain must be true or false"):
+        parse_study(text.replace("retrain = true", "retrain = 1"), check_build=False)
 
 
 def test_compare_train_missing_trains_and_says_so(tmp_path, capsys, no_shipped_weights):

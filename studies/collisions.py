@@ -1,0 +1,187 @@
+"""Anatomy of the collisions in a finished navigation study: how each robot hit what.
+
+    python -m studies.collisions RESULTS_DIR [--methods a,b] [--workers N]
+
+For every collision episode in ``RESULTS_DIR/episodes.csv`` this replays the episode (the
+same run, seed and checkpoint: rollouts are deterministic, and a replay whose outcome is not
+the recorded one is reported) with its trajectory recorded, and measures at the moment of
+contact:
+
+- ``speed``: the robot's signed ground speed along its heading, m/s, from the last two
+  positions (negative: moving backwards);
+- ``contact_bearing``: the direction of the obstacle or wall it touched, in the body frame,
+  degrees in (-180, 180] (0: dead ahead);
+- ``outside_fov``: whether that direction lies outside the range finder's field of view, so
+  that the policy could not see what it hit.
+
+It writes ``collisions.csv`` (one row per collision) and ``collisions.md`` (per env, method
+and variant: collisions, the share moving backwards, the share with the contact outside the
+field of view, and the median impact speed and time) beside the study's files. Only the
+collision episodes are replayed, so the anatomy covers the study's whole episode set at a
+fraction of its cost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from studies.store import atomic_write, atomic_write_text
+from studies.tables import to_markdown
+
+__all__ = ["anatomy", "collision_anatomy", "main"]
+
+BY = ["env", "method", "variant"]
+
+
+def anatomy(states: np.ndarray, obstacles: np.ndarray, bounds, robot_radius: float,
+            dt: float, fov: float) -> dict[str, float]:
+    """What a planar robot touched at the end of ``states`` (rows ``x, y, heading, ...``).
+
+    The contact is the obstacle or wall with the smallest clearance at the last state.
+    """
+    states = np.asarray(states, dtype=float)
+    if states.ndim != 2 or states.shape[0] < 2 or states.shape[1] < 3:
+        raise ValueError(f"states must be (T >= 2, >= 3) rows of x, y, heading, ...; "
+                         f"got shape {states.shape}")
+    x, y, psi = states[-1, :3]
+    step = states[-1, :2] - states[-2, :2]
+    speed = float(step @ np.array([math.cos(psi), math.sin(psi)])) / dt
+    obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
+    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
+    gaps = [float(np.hypot(cx - x, cy - y) - r - robot_radius) for cx, cy, r in obstacles]
+    angles = [math.atan2(cy - y, cx - x) for cx, cy, _ in obstacles]
+    for gap, ang in ((x - xmin, math.pi), (xmax - x, 0.0), (y - ymin, -math.pi / 2),
+                     (ymax - y, math.pi / 2)):
+        gaps.append(gap - robot_radius)
+        angles.append(ang)
+    k = int(np.argmin(gaps))
+    bearing = (angles[k] - psi + math.pi) % (2.0 * math.pi) - math.pi
+    if bearing == -math.pi:
+        bearing = math.pi
+    return {"speed": speed, "contact_bearing": math.degrees(bearing),
+            "outside_fov": bool(abs(bearing) > fov / 2.0 + 1e-12),
+            "contact": "wall" if k >= len(obstacles) else "obstacle",
+            "contact_gap": float(gaps[k])}
+
+
+def _study(out: Path):
+    from studies import sweep
+    from studies.spec import load_study
+
+    resolved = json.loads((out / "resolved.json").read_text())
+    st = resolved["study"]
+    kw = {"profile": st.get("profile"), "skip_unavailable": True,
+          "overrides": {"envs": st["envs"], "methods": st["methods"]}}
+    probe = load_study(out / "study.toml", check_build=False, **kw)
+    return load_study(out / "study.toml", check_build=False,
+                      variant_checkpoints=sweep.local_checkpoints(probe, out), **kw)
+
+
+def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers: int = 2,
+                      log=print) -> pd.DataFrame:
+    """Replay and measure every collision of the study in ``out``; return one row each."""
+    import gymnasium as gym
+
+    from studies.runner import execute
+
+    out = Path(out)
+    for name in ("episodes.csv", "resolved.json", "study.toml"):
+        if not (out / name).is_file():
+            raise FileNotFoundError(f"{out / name} is missing: point at the folder a study "
+                                    f"wrote (e.g. results/compare)")
+    rows = pd.read_csv(out / "episodes.csv")
+    hits = rows[rows["outcome"] == "collision"]
+    if methods:
+        unknown = sorted(set(methods) - set(rows["method"]))
+        if unknown:
+            raise ValueError(f"methods {unknown} are not in {out / 'episodes.csv'}; it has "
+                             f"{sorted(rows['method'].unique())}")
+        hits = hits[hits["method"].isin(methods)]
+    study = _study(out)
+    runs = {r.run_hash: r for r in study.runs}
+    stale = sorted(set(hits["run_hash"]) - set(runs))
+    if stale:
+        names = sorted(set(hits.loc[hits["run_hash"].isin(stale), "method"]))
+        log(f"skipped the collisions of {names}: their rows come from another configuration "
+            f"or checkpoint than the one this study now resolves to (rerun the study)")
+    hits = hits[hits["run_hash"].isin(runs)]
+    tasks = [(runs[h].to_dict(), int(s), int(k), True)
+             for h, s, k in zip(hits["run_hash"], hits["seed"], hits["repeat"])]
+    env_facts: dict[str, tuple[float, float]] = {}
+    records = []
+    for rec, traj in execute(tasks, "local", workers):
+        env_id = rec["env"]
+        if "obstacles" not in traj:
+            raise ValueError(f"{env_id} has no scene of obstacles: collision anatomy needs a "
+                             f"navigation environment")
+        if env_id not in env_facts:
+            env = gym.make(env_id)
+            base = env.unwrapped
+            env_facts[env_id] = (float(base.model.dt), float(base.config.sensor.fov))
+            env.close()
+        dt, fov = env_facts[env_id]
+        a = anatomy(traj["states"], traj["obstacles"], traj["bounds"],
+                    float(traj["robot_radius"]), dt, fov)
+        records.append({k: rec[k] for k in (*BY, "seed", "repeat", "steps", "outcome")} | a)
+    df = pd.DataFrame(records, columns=[*BY, "seed", "repeat", "steps", "outcome", "speed",
+                                        "contact_bearing", "outside_fov", "contact",
+                                        "contact_gap"])
+    changed = int((df["outcome"] != "collision").sum())
+    if changed:
+        log(f"warning: {changed} replayed episodes did not end in a collision this time "
+            f"(non-deterministic controller?); they are kept with their new outcome")
+    return df
+
+
+def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per (env, method, variant): counts and shares of the collision anatomy."""
+    n = episodes.groupby(BY).size().rename("episodes")
+    hit = df[df["outcome"] == "collision"]
+    g = hit.groupby(BY)
+    summary = pd.DataFrame({
+        "collisions": g.size(),
+        "backwards": g["speed"].apply(lambda s: float((s < 0).mean())),
+        "outside_fov": g["outside_fov"].mean(),
+        "backwards_and_outside_fov": g.apply(
+            lambda d: float(((d["speed"] < 0) & d["outside_fov"]).mean()), include_groups=False),
+        "median_speed": g["speed"].median(),
+        "median_step": g["steps"].median(),
+    })
+    return n.to_frame().join(summary, how="inner").reset_index()
+
+
+def main(argv: list[str] | None = None) -> pd.DataFrame:
+    ap = argparse.ArgumentParser(prog="python -m studies.collisions",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("results", type=Path, help="a study's results folder")
+    ap.add_argument("--methods", default=None, help="comma-separated subset")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    methods = args.methods.split(",") if args.methods else None
+    df = collision_anatomy(args.results, methods, args.workers)
+    with atomic_write(args.results / "collisions.csv") as f:
+        df.to_csv(f, index=False)
+    episodes = pd.read_csv(args.results / "episodes.csv")
+    if methods:
+        episodes = episodes[episodes["method"].isin(methods)]
+    summary = summarize_anatomy(df, episodes)
+    shown = summary.copy()
+    for c in ("backwards", "outside_fov", "backwards_and_outside_fov"):
+        shown[c] = (100 * shown[c]).map(lambda v: f"{v:.0f}%")
+    shown["median_speed"] = shown["median_speed"].map(lambda v: f"{v:+.2f} m/s")
+    shown["median_step"] = shown["median_step"].map(lambda v: f"{v:.0f}")
+    text = to_markdown(shown)
+    atomic_write_text(args.results / "collisions.md", text + "\n")
+    print(text)
+    print(f"wrote {args.results / 'collisions.csv'} and {args.results / 'collisions.md'}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
