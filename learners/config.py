@@ -24,10 +24,25 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 __all__ = ["METHODS", "TrainConfig"]
 
 METHODS = ("cac", "safety_only", "goal_only", "balanced", "unrestricted")
 TWO_STAGE = ("cac", "unrestricted")
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with dataclass instances as dicts and numpy scalars as Python numbers."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_plain(v) for v in value)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 @dataclass(frozen=True)
@@ -111,6 +126,10 @@ class TrainConfig:
             fail("env_id", "must be a non-empty gymnasium id")
         if not isinstance(self.env_kwargs, dict):
             fail("env_kwargs", "must be a dict of environment options")
+        # Plain data only (a nested option such as the sensor as a dict, which the env
+        # accepts too), so that the config, the checkpoint (loaded with weights_only=True)
+        # and policy.npz's JSON metadata can all hold it.
+        object.__setattr__(self, "env_kwargs", _plain(self.env_kwargs))
         if self.method not in METHODS:
             fail("method", f"must be one of {METHODS}")
         for name in (

@@ -217,3 +217,25 @@ def test_pretrained_lookup(tmp_path, monkeypatch, run_dir):
     shutil.copytree(run_dir, shipped)
     assert learners.pretrained(ENV, "cac") == shipped
     PolicyController(gym.make(ENV), learners.pretrained(ENV, "cac"))
+
+
+def test_a_nested_dataclass_env_option_trains_saves_and_loads(tmp_path):
+    """A study passes env options coerced to dataclasses (e.g. the AUV's sonar): the run's
+    config, checkpoint (weights_only) and policy.npz metadata all hold them as plain data."""
+    from safenav.sensors import RangeFinder
+
+    sonar = RangeFinder(9, 2.0 * np.pi * 8 / 9, 8.0, 0.05)
+    cfg = TrainConfig(env_id="safenav/AUV2D-v0", env_kwargs={"sensor": sonar, "max_steps": 50})
+    assert cfg.env_kwargs["sensor"] == {"n_beams": 9, "fov": sonar.fov, "max_range": 8.0,
+                                        "noise_std": 0.05}
+    out = tmp_path / "run"
+    learners.train(env="safenav/AUV2D-v0", method="cac", seed=0, steps=160, out=out,
+                   progress=False, env_kwargs={"sensor": sonar, "max_steps": 50},
+                   learning_starts=64, stage2_critic_warmup=2, num_envs=4,
+                   actor_hidden=(8,), critic_hidden=(8,), batch_size=16)
+    assert load_checkpoint(out)["env_kwargs"]["sensor"]["fov"] == sonar.fov
+    assert json.loads((out / "config.json").read_text())["env_kwargs"]["sensor"]["fov"] == sonar.fov
+    env = gym.make("safenav/AUV2D-v0", sensor={"fov": sonar.fov}, max_steps=50)
+    ctrl = PolicyController(env, out / "policy.npz")
+    obs, info = env.reset(seed=0)
+    assert ctrl.act(obs, info).shape == (2,)
