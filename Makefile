@@ -39,11 +39,23 @@ bench: $(STAMP)
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
 
-# The README's results: 500-scene comparison, calibration, CartPole.
+# The README's results, command for command (each study resumes if interrupted).
 results: $(STAMP)
-	$(VPY) -m studies.compare --full --out results/compare_full
-	$(VPY) -m studies.calibration
+	$(VPY) -m studies.compare --full --envs safenav/Nav2D-v0 \
+	    --methods nominal,cbf_qp,mpc_cbf,cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
+	    --out results/compare_nav500
+	$(VPY) -m studies.compare --full --envs safenav/AUV2D-v0 --methods nominal,cbf_qp \
+	    --out results/compare_auv500_filters
+	$(VPY) -m studies.compare --full --envs safenav/AUV2D-v0 \
+	    --methods cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
+	    --out results/compare_auv500_learned
+	$(VPY) -m studies.compare --envs safenav/AUV2D-v0 --methods mpc_cbf --episodes 100 \
+	    --out results/compare_auv_mpc
+	$(VPY) -m studies.collisions results/compare_auv500_learned
+	$(VPY) -m studies.ablations --config studies/configs/auv_sensing.toml --train-missing
+	$(VPY) -m studies.collisions results/auv_sensing
 	$(VPY) -m studies.cartpole
+	$(VPY) -m studies.calibration
 
 clean-venv:
 	rm -rf $(VENV)
