@@ -56,12 +56,13 @@ def train_missing(study: Study, out: Path, log=print) -> None:
             continue
         cfg = train_kwargs({**study.train, **study.variant_train.get(variant, {})})
         steps = int(cfg.pop("steps", 20_000))
+        seed = int(cfg.pop("seed", 0))  # a variant may train another seed
         # The policy is trained on the variant's environment (e.g. its alpha0).
         env_opts = coerce_env_options(env_id, variant_env_options(study, variant, env_id))
         log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "
             f"{cfg or 'defaults'}) into {d}")
         t0 = time.perf_counter()
-        learners.train(env=env_id, method=method, seed=0, steps=steps, out=d,
+        learners.train(env=env_id, method=method, seed=seed, steps=steps, out=d,
                        env_kwargs=env_opts, **cfg)
         log(f"  trained in {time.perf_counter() - t0:.0f} s")
 

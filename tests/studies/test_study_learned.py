@@ -128,12 +128,18 @@ name = "default"
 name = "alpha0=0.2"
 env_options = {{ alpha0 = 0.2 }}
 retrain = true
+[[variants]]
+name = "seed=1"
+train = {{ seed = 1 }}
 """)
     out = tmp_path / "abl"
     argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
     assert ablations.main(argv).empty  # no policies yet: everything skipped, nothing crashes
     summary = ablations.main([*argv, "--train-missing"])
-    assert list(summary.variant) == ["default", "alpha0=0.2"]
+    assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1"]
+    seeded = json.loads((out / "policies" / "Nav2D-v0" / "seed=1" / "cac" /
+                         "config.json").read_text())
+    assert seeded["seed"] == 1 and seeded["env_kwargs"].get("alpha0") is None
     trained = json.loads((out / "policies" / "Nav2D-v0" / "alpha0=0.2" / "cac" /
                           "config.json").read_text())
     assert trained["env_kwargs"]["alpha0"] == 0.2 and trained["env_kwargs"]["max_steps"] == 40
