@@ -54,6 +54,8 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/compare_auv500_learned
 	$(VPY) -m studies.ablations --config studies/configs/auv_sensing.toml --train-missing
 	$(VPY) -m studies.collisions results/auv_sensing
+	$(VPY) -m studies.ablations --config studies/configs/auv_seeds.toml --train-missing
+	$(VPY) -m studies.collisions results/auv_seeds
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 
