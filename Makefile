@@ -56,6 +56,7 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/auv_sensing
 	$(VPY) -m studies.ablations --config studies/configs/auv_seeds.toml --train-missing
 	$(VPY) -m studies.collisions results/auv_seeds
+	$(VPY) -m studies.ablations --config studies/configs/auv_delta.toml --train-missing
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 
