@@ -122,35 +122,49 @@ def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2) ->
         return list(pool.map(_train_one, todo))
 
 
-def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
-    """Training cost and final training-window rates of every shipped policy (summary.json)."""
-    from learners.checkpoint import shipped
+def _round(x: float, digits: int | None) -> float:
+    return x if x != x else round(x, digits)  # NaN (a summary without timings) stays NaN
 
+
+def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
+    """Training cost and final training-window rates of every run under ``root``.
+
+    A run is a directory holding ``summary.json``, ``config.json`` and ``log.csv`` (the
+    shipped layout by default, or e.g. a study's ``policies/`` folder, whose rows also name
+    the run's directory). A summary without a wall time reads NaN there.
+    """
+    root = Path(root)
     rows = []
-    for env_id, method in shipped():
-        d = root / _slug(env_id) / method
-        s = json.loads((d / "summary.json").read_text())
-        rows.append({"env": env_id.split("/")[-1], "method": method,
+    for f in sorted(root.rglob("summary.json")):
+        d = f.parent
+        s = json.loads(f.read_text())
+        cfg = json.loads((d / "config.json").read_text())
+        wall = s.get("wall_s", float("nan"))
+        run = {} if root == PRETRAINED_DIR else {"run": str(d.relative_to(root))}
+        rows.append({**run, "env": cfg["env_id"].split("/")[-1], "method": cfg["method"],
                      "env steps": s["env_steps"], "updates": s["updates"],
-                     "wall min": round(s["wall_s"] / 60, 1),
-                     "env steps/s": round(s["env_steps_per_s"]),
-                     "updates/s": round(s["overall_updates_per_s"], 1),
+                     "wall min": _round(wall / 60, 1),
+                     "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
+                     "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
                      **stage2_diagnostics(pd.read_csv(d / "log.csv"))})
     return pd.DataFrame(rows)
 
 
-def stage2_diagnostics(log: pd.DataFrame, tail: int = 20) -> dict[str, float]:
-    """What Stage 2 did to the certificate, from a (shipped, every-50th-row) log: the mean
-    certificate over the last ``tail`` logged rows of each stage, the share of Stage-2 rows
-    with ``step . g1 < -1e-8`` (below round-off), the mean ``cos(g1, g2)``. NaN for
-    single-stage methods."""
+def stage2_diagnostics(log: pd.DataFrame, window: int = 1_000) -> dict[str, float]:
+    """What Stage 2 did to the certificate, from a per-update log (full, or the shipped
+    every-50th row): the mean certificate over the last ``window`` updates of each stage,
+    the share of Stage-2 rows with ``step . g1 < -1e-8`` (below round-off), the mean
+    ``cos(g1, g2)``. NaN for single-stage methods."""
     s1, s2 = log[log.stage == "stage1"], log[log.stage == "stage2"]
     if s1.empty or s2.empty:
         return dict.fromkeys(("cert end S1", "cert end S2", "S2 step.g1<0", "S2 cos(g1,g2)"),
                              float("nan"))
-    return {"cert end S1": round(s1.certificate_mean.iloc[-tail:].mean(), 2),
-            "cert end S2": round(s2.certificate_mean.iloc[-tail:].mean(), 2),
+
+    def end(st: pd.DataFrame) -> float:
+        return round(st.certificate_mean[st["update"] > st["update"].max() - window].mean(), 2)
+
+    return {"cert end S1": end(s1), "cert end S2": end(s2),
             "S2 step.g1<0": round(float((s2.step_dot_g1 < -1e-8).mean()), 2),
             "S2 cos(g1,g2)": round(s2.cos_g1_g2.mean(), 3)}
 
@@ -162,11 +176,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--work", type=Path, default=Path("runs/reproduce"))
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--summary", action="store_true",
-                    help="print the training cost of every shipped policy and exit")
+    ap.add_argument("--summary", nargs="?", const=PRETRAINED_DIR, default=None, type=Path,
+                    metavar="ROOT", help="print the training cost of every shipped policy "
+                    "(or of every run under ROOT) and exit")
     args = ap.parse_args(argv)
-    if args.summary:
-        t = summary_table()
+    if args.summary is not None:
+        t = summary_table(args.summary)
         print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))
         for row in t.itertuples(index=False):
             print("| " + " | ".join(str(v) for v in row) + " |")

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from safenav.barriers import nav_clearance
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import to_markdown
 
@@ -53,15 +54,13 @@ def anatomy(states: np.ndarray, obstacles: np.ndarray, bounds, robot_radius: flo
     step = states[-1, :2] - states[-2, :2]
     speed = float(step @ np.array([math.cos(psi), math.sin(psi)])) / dt
     obstacles = np.asarray(obstacles, dtype=float).reshape(-1, 3)
-    xmin, xmax, ymin, ymax = (float(b) for b in bounds)
-    gaps = [float(np.hypot(cx - x, cy - y) - r - robot_radius) for cx, cy, r in obstacles]
-    angles = [math.atan2(cy - y, cx - x) for cx, cy, _ in obstacles]
-    for gap, ang in ((x - xmin, math.pi), (xmax - x, 0.0), (y - ymin, -math.pi / 2),
-                     (ymax - y, math.pi / 2)):
-        gaps.append(gap - robot_radius)
-        angles.append(ang)
+    gaps = nav_clearance(states[-1, :2], obstacles, bounds, robot_radius)  # obstacles, walls
     k = int(np.argmin(gaps))
-    bearing = (angles[k] - psi + math.pi) % (2.0 * math.pi) - math.pi
+    if k < len(obstacles):
+        angle = math.atan2(obstacles[k, 1] - y, obstacles[k, 0] - x)
+    else:  # walls xmin, xmax, ymin, ymax
+        angle = (math.pi, 0.0, -math.pi / 2, math.pi / 2)[k - len(obstacles)]
+    bearing = (angle - psi + math.pi) % (2.0 * math.pi) - math.pi
     if bearing == -math.pi:
         bearing = math.pi
     return {"speed": speed, "contact_bearing": math.degrees(bearing),
@@ -71,16 +70,13 @@ def anatomy(states: np.ndarray, obstacles: np.ndarray, bounds, robot_radius: flo
 
 
 def _study(out: Path):
+    """The study that wrote ``out``, resolved as it was run (with its variants' policies)."""
     from studies import sweep
-    from studies.spec import load_study
 
-    resolved = json.loads((out / "resolved.json").read_text())
-    st = resolved["study"]
-    kw = {"profile": st.get("profile"), "skip_unavailable": True,
-          "overrides": {"envs": st["envs"], "methods": st["methods"]}}
-    probe = load_study(out / "study.toml", check_build=False, **kw)
-    return load_study(out / "study.toml", check_build=False,
-                      variant_checkpoints=sweep.local_checkpoints(probe, out), **kw)
+    st = json.loads((out / "resolved.json").read_text())["study"]
+    return sweep.load_resolved(out / "study.toml", out, profile=st.get("profile"),
+                               overrides={"envs": st["envs"], "methods": st["methods"]},
+                               skip_unavailable=True, check_build=False)
 
 
 def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers: int = 2,
@@ -112,7 +108,7 @@ def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers
             f"or checkpoint than the one this study now resolves to (rerun the study)")
     hits = hits[hits["run_hash"].isin(runs)]
     tasks = [(runs[h].to_dict(), int(s), int(k), True)
-             for h, s, k in zip(hits["run_hash"], hits["seed"], hits["repeat"])]
+             for h, s, k in zip(hits["run_hash"], hits["seed"], hits["repeat"], strict=True)]
     env_facts: dict[str, tuple[float, float]] = {}
     records = []
     for rec, traj in execute(tasks, "local", workers):

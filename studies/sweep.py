@@ -42,6 +42,13 @@ def local_checkpoints(study: Study, out: Path) -> dict[str, dict[str, dict[str, 
     return found
 
 
+def load_resolved(config: Path, out: Path, **kw) -> Study:
+    """The study in ``config`` with the variant policies that ``--train-missing`` left in
+    ``out`` (keywords: :func:`studies.spec.parse_study`)."""
+    probe = load_study(config, **{**kw, "check_build": False})
+    return load_study(config, variant_checkpoints=local_checkpoints(probe, out), **kw)
+
+
 def train_kwargs(table: dict) -> dict:
     """A TOML ``[train]`` table as ``learners.train`` keywords (arrays become tuples)."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
@@ -100,7 +107,7 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     out = args.out or Path("results") / probe.name
     if args.train_missing:
         train_missing(probe, out)
-    study = load_study(args.config, variant_checkpoints=local_checkpoints(probe, out), **kw)
+    study = load_resolved(args.config, out, **kw)
     notes = [f"skipped {label}: {why}" for label, why in study.skipped]
     if study.missing_by_variant:
         print(f"note: {len(study.missing_by_variant)} learned (variant, env, method) "

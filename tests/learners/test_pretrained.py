@@ -11,7 +11,7 @@ import controllers
 import learners
 import safenav
 from learners.checkpoint import shipped
-from learners.reproduce import RECIPES, install
+from learners.reproduce import RECIPES, install, summary_table
 
 NAV = "safenav/Nav2D-v0"
 
@@ -84,8 +84,6 @@ def test_short_safety_training_reaches_the_documented_bar(tmp_path):
 
 
 def test_summary_lists_every_shipped_policy_with_its_cost():
-    from learners.reproduce import summary_table
-
     t = summary_table()
     assert len(t) == len(shipped())
     assert (t.updates > 0).all() and (t["wall min"] > 0).all()
@@ -93,3 +91,24 @@ def test_summary_lists_every_shipped_policy_with_its_cost():
     assert t.loc[two, "cert end S2"].notna().all() and t.loc[~two, "cert end S2"].isna().all()
     # Eq. (3): no logged CAC step lowers the certificate to first order.
     assert (t.loc[t.method == "cac", "S2 step.g1<0"] == 0).all()
+
+
+def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
+    """`--summary ROOT`: any folder of runs, each row naming its directory; a summary
+    without timings (a recovered run) reads NaN there instead of failing."""
+    import json
+    import shutil
+
+    from learners.checkpoint import PRETRAINED_DIR
+
+    run = tmp_path / "policies" / "v1" / "cac"
+    shutil.copytree(PRETRAINED_DIR / "safenav__Nav2D-v0" / "cac", run)
+    s = json.loads((run / "summary.json").read_text())
+    for k in ("wall_s", "env_steps_per_s", "overall_updates_per_s"):
+        s.pop(k)
+    (run / "summary.json").write_text(json.dumps(s))
+    t = summary_table(tmp_path / "policies")
+    shipped_row = summary_table().query("env == 'Nav2D-v0' and method == 'cac'").iloc[0]
+    assert list(t.run) == ["v1/cac"] and t.method.iloc[0] == "cac"
+    assert t[["wall min", "env steps/s", "updates/s"]].isna().all(axis=None)
+    assert t["cert end S2"].iloc[0] == shipped_row["cert end S2"]
