@@ -98,6 +98,8 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "log_alpha": t.log_alpha.detach().clone(),
         "rms_v": torch.from_numpy(t.rms_v.copy()),
         "rms_t": t.rms_t,
+        "cert_ema": t.cert_ema,
+        "cert_ref": t.cert_ref,
         "env_step": t.env_step,
         "updates": t.updates,
         "phase_index": t.phase_index,

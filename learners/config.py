@@ -97,6 +97,15 @@ class TrainConfig:
     """balanced: the weight w of r1 in w * r1 + (1 - w) * r_task."""
     delta: float = 0.0
     """Stage 2: the enhancement cos(step, g1) >= delta in the step's metric; 0 is Eq. (3)."""
+    cert_tolerance: float | None = None
+    """Stage 2 (cac): a guard on the certificate over many steps (a CRPO-style switch, Xu
+    et al. 2021). ``c_pi``, the running mean (``cert_ema_updates``) of the policy's
+    certificate ``(1 - gamma) E_batch[min Q1(s, pi(s))]``, is tracked from Stage 1 on; while
+    ``c_pi`` is more than ``cert_tolerance`` below its value at the end of Stage 1, the
+    actor step ascends J1 alone (the preconditioned ``g1``, scaled to the length of an
+    unrestricted task step) instead of Eq. (3). None (the default) is the paper's Eq. (3)."""
+    cert_ema_updates: int = 500
+    """Time constant, in updates, of the running mean ``c_pi`` of ``cert_tolerance``."""
     stage2_step: str = "rmsprop"
     """Stage-2 actor step: 'rmsprop' (Eq. (3) in a diagonal RMSprop metric) or 'sgd'."""
     stage2_lr: float = 3e-4
@@ -188,6 +197,13 @@ class TrainConfig:
             fail("task_reward", "must be 'clf' (Eq. 2) or 'dense'")
         if not 0.0 <= self.mix_weight <= 1.0:
             fail("mix_weight", "must lie in [0, 1]")
+        if self.cert_tolerance is not None and not (
+                0.0 <= self.cert_tolerance < 1.0 and self.method == "cac"):
+            fail("cert_tolerance", "must be None or in [0, 1), and applies to method 'cac' "
+                 "(the certificate lies in (0, 1])")
+        if isinstance(self.cert_ema_updates, bool) or not (
+                isinstance(self.cert_ema_updates, int) and self.cert_ema_updates >= 1):
+            fail("cert_ema_updates", "must be an integer >= 1")
         if not 0.0 <= self.delta < 1.0:
             fail("delta", "must lie in [0, 1) (cos(step, g1) >= delta; negative never acts)")
         if self.stage2_step not in ("rmsprop", "sgd"):

@@ -48,7 +48,11 @@ mean Q of each critic on the batch), ``certificate_mean`` (``(1 - gamma)`` times
 ``cos_step_g1`` and ``step_dot_g1`` (of the parameter delta actually applied),
 ``norm_ratio`` (``||e|| / ||g2||``, in the preconditioned metric for rmsprop; 1 for
 unrestricted), ``active`` (the constraint binds; for unrestricted: would bind) and
-``restricted_status``. Episode columns are over the last ``log_window`` finished
+``restricted_status`` (``"recovery"`` for a ``cert_tolerance`` step). ``cert_policy`` is the
+running mean of the policy's certificate ``(1 - gamma) E[min Q1(s, pi(s))]`` on the batches
+(Stage 1 and Stage 2), ``recovery`` (``cert_tolerance`` only) whether the update ascended
+J1 alone because ``cert_policy`` had fallen more than ``cert_tolerance`` below its value at
+the end of Stage 1. Episode columns are over the last ``log_window`` finished
 episodes: ``ep_return_r1``, ``ep_return_r2``, ``ep_return_dense``, ``ep_length``,
 ``success_rate``, ``collision_rate``, ``timeout_rate``. No wall-clock column: two seeded
 runs give byte-identical logs; timings go to ``summary.json``.
@@ -107,6 +111,8 @@ LOG_COLUMNS = (
     "success_rate",
     "collision_rate",
     "timeout_rate",
+    "cert_policy",
+    "recovery",
 )
 
 
@@ -164,6 +170,10 @@ class Trainer:
         n_actor = sum(p.numel() for p in self.actor_params)
         self.rms_v = np.zeros(n_actor)  # Stage-2 RMSprop second moment of g2
         self.rms_t = 0
+        # Running mean of the policy's certificate (1 - gamma) E[min Q1(s, pi(s))] and its
+        # value at the end of Stage 1 (TrainConfig.cert_tolerance).
+        self.cert_ema = math.nan
+        self.cert_ref = math.nan
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps), self.obs_dim, self.act_dim)
 
         self.env_step = 0
@@ -376,12 +386,23 @@ class Trainer:
         self.actor_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.actor_opt.step()
+        extra = {}
+        if self.phase == "stage1":
+            extra["cert_policy"] = self._track_certificate(qmin.detach().mean().item())
         return {
+            **extra,
             "actor_loss": loss.item(),
             "entropy": -logp.detach().mean().item(),
             "alpha_loss": self._alpha_step(logp),
             "alpha": self.alpha,
         }
+
+    def _track_certificate(self, j1: float) -> float:
+        """Fold ``(1 - gamma) j1`` into the running mean ``cert_ema`` and return it."""
+        c = (1.0 - self.cfg.gamma) * j1
+        k = 1.0 / self.cfg.cert_ema_updates
+        self.cert_ema = c if math.isnan(self.cert_ema) else (1.0 - k) * self.cert_ema + k * c
+        return self.cert_ema
 
     def _stage2_actor(self, t) -> dict[str, Any]:
         """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring)."""
@@ -400,7 +421,17 @@ class Trainer:
             self.rms_v += (1.0 - cfg.rmsprop_decay) * g2 * g2
             v_hat = self.rms_v / (1.0 - cfg.rmsprop_decay**self.rms_t)
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
-        if cfg.method == "cac":
+        if math.isnan(self.cert_ref):  # the first Stage-2 step: Stage 1's final value
+            self.cert_ref = self.cert_ema
+        cert_policy = self._track_certificate(j1.item())
+        recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
+                    and cert_policy < self.cert_ref - cfg.cert_tolerance)
+        if recovery:  # ascend J1 alone, as long as an unrestricted task step
+            s = np.ones_like(g2) if precond is None else np.sqrt(precond)
+            h1 = s * g1
+            step = s * h1 * (norm(s * g2) / max(norm(h1), 1e-300))
+            active, status, ratio = False, "recovery", math.nan
+        elif cfg.method == "cac":
             if precond is None:
                 res = restricted_direction(g1, g2, cfg.delta, on_failure="closed_form")
                 step = res.e
@@ -436,6 +467,8 @@ class Trainer:
             "active": int(active),
             "step_dot_g1": step_dot_g1,
             "restricted_status": status,
+            "cert_policy": cert_policy,
+            **({"recovery": int(recovery)} if cfg.cert_tolerance is not None else {}),
         }
 
     # -- the loop -------------------------------------------------------------------------------
@@ -587,6 +620,8 @@ class Trainer:
         self.alpha_opt.load_state_dict(st["alpha_opt"])
         self.rms_v = st["rms_v"].numpy().copy()
         self.rms_t = int(st["rms_t"])
+        self.cert_ema = float(st.get("cert_ema", math.nan))
+        self.cert_ref = float(st.get("cert_ref", math.nan))
         self.env_step, self.updates = int(st["env_step"]), int(st["updates"])
         self.phase_index, self.n_episodes = int(st["phase_index"]), int(st["n_episodes"])
         self.stage2_warm = bool(st["stage2_warm"])

@@ -17,7 +17,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+    # The interval contains p; clipping removes round-off (e.g. a lower bound of 3e-18
+    # above a rate of 0).
+    return float(min(p, max(0.0, centre - half))), float(max(p, min(1.0, centre + half)))
 
 
 def bootstrap_ci(values, rng: np.random.Generator, n_boot: int = 2000, level: float = 0.95,

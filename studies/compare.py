@@ -49,25 +49,25 @@ def local_policy_dir(out: Path, env_id: str, method: str) -> Path:
     return out / "policies" / _short(env_id) / method
 
 
-def train_missing(study: Study, out: Path, log=print) -> None:
-    """Train each learned method lacking weights with the study's short ``[train]`` budget."""
-    import learners
+def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
+    """Train each learned method lacking weights with the study's short ``[train]`` budget
+    (``workers`` trainings at a time)."""
     from studies.spec import coerce_env_options
-    from studies.sweep import train_kwargs, variant_env_options
+    from studies.sweep import run_trainings, train_kwargs, train_table, variant_env_options
 
-    cfg = train_kwargs(study.train)
-    steps = int(cfg.pop("steps", 20_000))
+    jobs = []
     for env_id, method in study.missing_checkpoints:
         d = local_policy_dir(out, env_id, method)
         if (d / "policy.npz").exists():
             continue
+        cfg = train_kwargs(train_table(study, "default", method))
+        steps = int(cfg.pop("steps", 20_000))
         log(f"training a SHORT {method} policy on {env_id} ({steps} env steps) into {d}: "
             f"not the shipped weights; its numbers are not representative")
-        t0 = time.perf_counter()
         env_kwargs = coerce_env_options(env_id, variant_env_options(study, "default", env_id))
-        learners.train(env=env_id, method=method, seed=0, steps=steps, out=d,
-                       env_kwargs=env_kwargs, **cfg)
-        log(f"  trained in {time.perf_counter() - t0:.0f} s")
+        jobs.append(dict(env=env_id, method=method, seed=0, steps=steps, out=d,
+                         env_kwargs=env_kwargs, **cfg))
+    run_trainings(jobs, workers, log)
 
 
 def _local_checkpoints(study_kwargs: dict, path: Path, out: Path) -> tuple[dict, list[str]]:
@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     probe = load_study(args.config, skip_unavailable=True, check_build=False, **kwargs)
     out = args.out or Path("results") / probe.name
     if args.train_missing:
-        train_missing(probe, out)
+        train_missing(probe, out, workers=args.workers)
     extra, notes = _local_checkpoints(kwargs, args.config, out)
     study = load_study(args.config, skip_unavailable=True, extra_checkpoints=extra, **kwargs)
     if study.missing_checkpoints:

@@ -37,6 +37,10 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     train = { mix_weight = 0.25 }     # TrainConfig overrides for studies that train them
     retrain = true                    # the variant's env_options change training too
 
+    [train]                           # --train-missing: TrainConfig fields (steps, seed, ...)
+    steps = 800_000
+    method = { safety_only = { steps = 400_000 } }   # per-method overrides
+
     [profiles.full]                   # --profile full (compare --full): overrides of [study]
     episodes = 500
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from studies.runner import add_backend_args, run_study, study_overrides
-from studies.spec import Study, _deep_merge, coerce_env_options, load_study
+from studies.spec import Study, StudyError, _deep_merge, coerce_env_options, load_study
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import display_table, summarize, to_latex, to_markdown
 
@@ -54,24 +54,68 @@ def train_kwargs(table: dict) -> dict:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
 
 
-def train_missing(study: Study, out: Path, log=print) -> None:
+def train_table(study: Study, variant: str, method: str) -> dict:
+    """The TrainConfig overrides of one missing policy: the study's ``[train]`` table, its
+    ``method.<name>`` overrides, then the variant's ``train`` table."""
+    base = {k: v for k, v in study.train.items() if k != "method"}
+    per_method = study.train.get("method", {})
+    if not isinstance(per_method, dict):
+        raise StudyError(f"{study.name}: [train] method must be a table of per-method "
+                         f"overrides, got {per_method!r}")
+    return {**base, **per_method.get(method, {}), **study.variant_train.get(variant, {})}
+
+
+def _train_one(job: dict) -> float:
+    """One ``learners.train`` call of :func:`train_missing`; returns its wall time in s."""
     import learners
 
+    t0 = time.perf_counter()
+    learners.train(**{"progress": False, **job})
+    return time.perf_counter() - t0
+
+
+def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
+    """Train every learned policy a variant lacks, ``workers`` trainings at a time (each in
+    its own process, one torch thread; a finished policy is never retrained)."""
+    jobs = []
     for variant, env_id, method in study.missing_by_variant:
         d = policy_dir(out, env_id, variant, method)
         if (d / "policy.npz").exists():
             continue
-        cfg = train_kwargs({**study.train, **study.variant_train.get(variant, {})})
+        cfg = train_kwargs(train_table(study, variant, method))
         steps = int(cfg.pop("steps", 20_000))
         seed = int(cfg.pop("seed", 0))  # a variant may train another seed
         # The policy is trained on the variant's environment (e.g. its alpha0).
         env_opts = coerce_env_options(env_id, variant_env_options(study, variant, env_id))
         log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "
             f"{cfg or 'defaults'}) into {d}")
-        t0 = time.perf_counter()
-        learners.train(env=env_id, method=method, seed=seed, steps=steps, out=d,
-                       env_kwargs=env_opts, **cfg)
-        log(f"  trained in {time.perf_counter() - t0:.0f} s")
+        jobs.append(dict(env=env_id, method=method, seed=seed, steps=steps, out=d,
+                         env_kwargs=env_opts, **cfg))
+    run_trainings(jobs, workers, log)
+
+
+def run_trainings(jobs: list[dict], workers: int = 1, log=print) -> None:
+    """Run ``learners.train(**job)`` for every job, ``workers`` at a time (one process each;
+    the others keep training when one fails, and every failure is reported at the end)."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            log(f"  trained {job['out']} in {_train_one(job):.0f} s")
+        return
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    failed = []
+    with cf.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+        futures = {ex.submit(_train_one, job): job for job in jobs}
+        for fut in cf.as_completed(futures):
+            job = futures[fut]
+            try:
+                log(f"  trained {job['out']} in {fut.result():.0f} s")
+            except Exception as e:
+                failed.append(f"{job['out']}: {type(e).__name__}: {e}")
+                log(f"  FAILED {job['out']}: {e}")
+    if failed:
+        raise RuntimeError("training failed for " + "; ".join(failed))
 
 
 def variant_env_options(study: Study, variant: str, env_id: str) -> dict:
@@ -106,7 +150,7 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     probe = load_study(args.config, check_build=False, **kw)
     out = args.out or Path("results") / probe.name
     if args.train_missing:
-        train_missing(probe, out)
+        train_missing(probe, out, workers=args.workers)
     study = load_resolved(args.config, out, **kw)
     notes = [f"skipped {label}: {why}" for label, why in study.skipped]
     if study.missing_by_variant:

@@ -3,7 +3,8 @@
 Observation (all in [-1, 1], float32): ``n_beams`` ranges divided by the sensor's
 maximum range; goal distance divided by the workspace diagonal; sine and cosine of the
 goal bearing in the body frame; then velocity features — for the unicycle the previous
-normalised action, for the AUV surge, sway and yaw rate divided by their scales.
+normalised action, for the AUV surge, sway and yaw rate relative to the water divided by
+their scales (``NavEnvConfig.velocity_obs`` adds or substitutes the velocity over ground).
 
 Action: a normalised Box ``[-1, 1]^2`` mapped affinely onto the model's input bounds
 (finite out-of-range actions are clipped; NaN or inf raise ``ValueError``).
@@ -40,7 +41,10 @@ from safenav.models import AUV3DOF, ControlAffineModel, Unicycle
 from safenav.scene import Scene, SceneConfig, generate_scene
 from safenav.sensors import RangeFinder
 
-__all__ = ["AUV2DEnv", "Nav2DEnv", "NavEnvConfig", "NavSim"]
+__all__ = ["VELOCITY_OBS", "AUV2DEnv", "Nav2DEnv", "NavEnvConfig", "NavSim"]
+
+VELOCITY_OBS = ("water", "ground", "both")
+"""Choices of ``NavEnvConfig.velocity_obs``."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,14 @@ class NavEnvConfig(EnvConfig):
     """AUV only: maximum ocean-current speed, m/s (uniform in [0, current_max])."""
     auv_speed_scale: tuple[float, float, float] = (1.6, 0.5, 0.6)
     """AUV only: (u, v, r) scales that normalise the velocity observation."""
+    velocity_obs: str = "water"
+    """AUV only: what the velocity features measure. ``"water"`` (the default): surge, sway
+    and yaw rate relative to the water, as the dynamics state holds them; the ocean current
+    is then unobservable from one observation. ``"ground"``: surge and sway over the ground
+    in the body frame (a Doppler velocity log in bottom lock), and yaw rate. ``"both"``: the
+    water-relative features followed by the two over-ground ones (5 features), from which
+    the current in the body frame is their difference. Over-ground velocity uses the surge
+    and sway scales of ``auv_speed_scale``."""
     approach_start: tuple[float, float] | None = None
     """Risk-varied starts (calibration studies): when set to ``(gap_low, gap_high)``, the
     start pose is moved to a gap uniform in that range (metres) outside the safe set
@@ -88,6 +100,12 @@ class NavEnvConfig(EnvConfig):
             object.__setattr__(self, "approach_start", gap)
         if not self.start_speed >= 0:
             raise ValueError(f"start_speed must be >= 0, got {self.start_speed}")
+        if self.velocity_obs not in VELOCITY_OBS:
+            raise ValueError(f"velocity_obs must be one of {VELOCITY_OBS}, "
+                             f"got {self.velocity_obs!r}")
+        if self.robot == "unicycle" and self.velocity_obs != "water":
+            raise ValueError("velocity_obs applies to robot='auv' only (the unicycle observes "
+                             "its previous action); leave it 'water'")
         if self.robot == "unicycle" and self.start_speed > 0:
             raise ValueError("start_speed applies to robot='auv' only (the unicycle has no "
                              "velocity state); set it to 0")
@@ -121,7 +139,8 @@ class NavSim(BatchSim):
         self._exact_sensor = dataclasses.replace(config.sensor, noise_std=0.0)
         xmin, xmax, ymin, ymax = sc.bounds
         self.diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
-        self.n_vel = m if config.robot == "unicycle" else 3
+        self.n_vel = m if config.robot == "unicycle" else (5 if config.velocity_obs == "both"
+                                                            else 3)
         dim = config.sensor.n_beams + 3 + self.n_vel
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (dim,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (m,), dtype=np.float32)
@@ -198,7 +217,17 @@ class NavSim(BatchSim):
         if cfg.robot == "unicycle":
             vel = self.last_action[sel]
         else:
-            vel = st[:, 3:6] / np.asarray(cfg.auv_speed_scale)
+            scale = np.asarray(cfg.auv_speed_scale)
+            vel = st[:, 3:6] / scale
+            if cfg.velocity_obs != "water":
+                # Over-ground velocity in the body frame: (u, v) plus R(psi)^T V_c.
+                c, s_ = np.cos(st[:, 2]), np.sin(st[:, 2])
+                cur = self.currents[sel]
+                ground = np.stack([st[:, 3] + c * cur[:, 0] + s_ * cur[:, 1],
+                                   st[:, 4] - s_ * cur[:, 0] + c * cur[:, 1]], axis=1)
+                ground = ground / scale[:2]
+                vel = (np.concatenate([ground, vel[:, 2:]], axis=1)
+                       if cfg.velocity_obs == "ground" else np.concatenate([vel, ground], axis=1))
         obs = np.concatenate(
             [ranges / cfg.sensor.max_range, (self.l[sel] / self.diagonal)[:, None],
              np.sin(bearing)[:, None], np.cos(bearing)[:, None], vel], axis=1)

@@ -143,6 +143,50 @@ def test_stage2_enhancement_holds_for_sgd_step():
     assert log["cos_step_g1"].min() >= delta - 1e-6
 
 
+def test_certificate_guard_ascends_j1_below_its_floor():
+    """cert_tolerance: below the floor (Stage 1's final running certificate minus the
+    tolerance) the step ascends J1 alone; above it, it is Eq. (3)'s step."""
+    tr = _trainer(cert_tolerance=0.05)
+    tr.phase_index = 1
+    assert tr.phase == "stage2"
+    t = _batch(tr, 64)
+    tr.cert_ref, tr.cert_ema = 0.5, 0.1  # far below 0.5 - 0.05
+    row = tr._stage2_actor(t)
+    assert row["recovery"] == 1 and row["restricted_status"] == "recovery"
+    assert row["step_dot_g1"] > 0 and row["cos_step_g1"] > 0
+    assert row["cert_policy"] < 0.45
+    tr.cert_ema = 0.9  # above the floor
+    row = tr._stage2_actor(t)
+    assert row["recovery"] == 0 and row["restricted_status"] != "recovery"
+    assert row["step_dot_g1"] >= -1e-8
+    # The floor is fixed at the first Stage-2 step from the Stage-1 running value.
+    fresh = _trainer(cert_tolerance=0.05)
+    fresh.phase_index = 1
+    fresh.cert_ema = 0.7
+    fresh._stage2_actor(t)
+    assert fresh.cert_ref == 0.7
+
+
+def test_certificate_guard_trains_and_logs_its_switch():
+    log = _stage2_log(cert_tolerance=0.0, cert_ema_updates=20)
+    assert set(log["recovery"]) <= {0, 1} and log["cert_policy"].notna().all()
+    assert log["step_dot_g1"].min() >= -1e-8
+    rec = log[log["recovery"] == 1]
+    assert set(rec["restricted_status"]) <= {"recovery"} and (rec["step_dot_g1"] > 0).all()
+
+
+def test_certificate_guard_is_off_by_default_and_validated():
+    log = _stage2_log()
+    assert log["cert_policy"].notna().all()
+    assert "recovery" not in log or log["recovery"].isna().all()
+    with pytest.raises(ValueError, match="cert_tolerance"):
+        TrainConfig(env_id=ENV, method="unrestricted", cert_tolerance=0.05)
+    with pytest.raises(ValueError, match="cert_tolerance"):
+        TrainConfig(env_id=ENV, method="cac", cert_tolerance=1.5)
+    with pytest.raises(ValueError, match="cert_ema_updates"):
+        TrainConfig(env_id=ENV, method="cac", cert_ema_updates=0)
+
+
 def test_unrestricted_step_is_the_plain_gradient():
     log = _stage2_log(method="unrestricted")
     assert set(log["restricted_status"]) == {"unrestricted"}

@@ -228,3 +228,33 @@ def test_cartpole_init_box_draws_each_component_from_its_own_width():
         gym.make("safenav/CartPoleSafe-v0", init_box=(1.0, 0.0, 0.3, 0.0))
     with pytest.raises(ValueError, match="init_box must be 4 finite half-widths"):
         gym.make("safenav/CartPoleSafe-v0", init_box=(1.0, 0.0, 0.1))
+
+
+def test_auv_velocity_obs_measures_water_and_ground_velocity():
+    """'ground' is the over-ground velocity in the body frame (model xdot rotated by -psi),
+    'both' appends it to the default water-relative features; the rest is unchanged."""
+    envs = {k: gym.make("safenav/AUV2D-v0", velocity_obs=k) for k in ("water", "ground", "both")}
+    assert envs["water"].observation_space.shape == (15,)
+    assert envs["ground"].observation_space.shape == (15,)
+    assert envs["both"].observation_space.shape == (17,)
+    obs = {k: e.reset(seed=4)[0] for k, e in envs.items()}
+    for _ in range(30):
+        obs = {k: e.step(np.array([1.0, 0.3], dtype=np.float32))[0] for k, e in envs.items()}
+    base = envs["both"].unwrapped
+    x = base.sim.states[0]
+    current = base.sim.currents[0]
+    assert np.linalg.norm(current) > 0.05  # the seed draws a noticeable current
+    xdot = base.sim.episode_model(0).f(x)[:2]
+    c, s = np.cos(x[2]), np.sin(x[2])
+    ground = np.array([c * xdot[0] + s * xdot[1], -s * xdot[0] + c * xdot[1]])
+    scale = np.asarray(base.config.auv_speed_scale)
+    np.testing.assert_allclose(obs["both"][-2:], ground / scale[:2], atol=1e-6)
+    np.testing.assert_allclose(obs["both"][:-2], obs["water"], atol=1e-6)
+    np.testing.assert_allclose(obs["ground"][:-3], obs["water"][:-3], atol=1e-6)
+    np.testing.assert_allclose(obs["ground"][-3:-1], ground / scale[:2], atol=1e-6)
+    np.testing.assert_allclose(obs["ground"][-1], obs["water"][-1], atol=1e-6)
+    assert not np.allclose(obs["ground"][-3:-1], obs["water"][-3:-1], atol=1e-3)
+    with pytest.raises(ValueError, match="velocity_obs must be one of"):
+        gym.make("safenav/AUV2D-v0", velocity_obs="dvl")
+    with pytest.raises(ValueError, match="velocity_obs applies to robot='auv' only"):
+        gym.make("safenav/Nav2D-v0", velocity_obs="ground")

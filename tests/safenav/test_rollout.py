@@ -49,6 +49,12 @@ def test_wilson_interval_known_values():
     assert lo == pytest.approx(0.4902, abs=1e-4) and hi == pytest.approx(0.9433, abs=1e-4)
     assert wilson_interval(0, 20)[0] == 0.0
     assert wilson_interval(20, 20)[1] == 1.0
+    # The interval contains the rate exactly, with no round-off outside it (a lower bound
+    # of 3e-18 above a zero rate once made the ablation figure's error bars negative).
+    for n in range(1, 600):
+        for k in (0, 1, n // 3, n - 1, n):
+            lo, hi = wilson_interval(k, n)
+            assert 0.0 <= lo <= k / n <= hi <= 1.0
     with pytest.raises(ValueError, match="successes"):
         wilson_interval(5, 3)
 

@@ -109,7 +109,7 @@ def test_sweep_trains_missing_variant_policies(tmp_path, no_shipped_weights):
 [study]
 name = "abl"
 envs = ["{NAV}"]
-methods = ["cac"]
+methods = ["cac", "safety_only"]
 episodes = 2
 [env_options."{NAV}"]
 max_steps = 40
@@ -122,6 +122,7 @@ actor_hidden = [8]
 critic_hidden = [8]
 batch_size = 16
 progress = false
+method = {{ safety_only = {{ steps = 200 }} }}
 [[variants]]
 name = "default"
 [[variants]]
@@ -135,8 +136,14 @@ train = {{ seed = 1 }}
     out = tmp_path / "abl"
     argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
     assert ablations.main(argv).empty  # no policies yet: everything skipped, nothing crashes
-    summary = ablations.main([*argv, "--train-missing"])
-    assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1"]
+    # Two trainings at a time (each its own process), per-method budgets from [train].
+    summary = ablations.main([*argv[:-3], "--workers", "2", "--no-progress", "--train-missing"])
+    assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1"] * 2
+    for variant in ("default", "alpha0=0.2", "seed=1"):
+        for method, steps in (("cac", 300), ("safety_only", 200)):
+            run = json.loads((out / "policies" / "Nav2D-v0" / variant / method /
+                              "config.json").read_text())
+            assert run["steps"] == steps and run["method"] == method
     seeded = json.loads((out / "policies" / "Nav2D-v0" / "seed=1" / "cac" /
                          "config.json").read_text())
     assert seeded["seed"] == 1 and seeded["env_kwargs"].get("alpha0") is None
@@ -202,3 +209,18 @@ progress = false
     printed = capsys.readouterr().out
     assert "training a SHORT safety_only policy" in printed
     assert "SHORT policy trained by --train-missing" in (out / "README.md").read_text()
+
+
+def test_parallel_trainings_report_every_failure_and_finish_the_rest(tmp_path):
+    from studies.sweep import run_trainings
+
+    small = dict(env=NAV, seed=0, steps=150, learning_starts=100, num_envs=4,
+                 actor_hidden=(8,), critic_hidden=(8,), batch_size=16,
+                 env_kwargs={"max_steps": 40})
+    jobs = [dict(small, method="safety_only", out=tmp_path / "good"),
+            dict(small, method="safety_only", out=tmp_path / "bad", tau=2.0)]
+    lines = []
+    with pytest.raises(RuntimeError, match=r"training failed for .*bad.*tau"):
+        run_trainings(jobs, workers=2, log=lines.append)
+    assert (tmp_path / "good" / "policy.npz").exists()
+    assert any("FAILED" in line and "bad" in line for line in lines)
