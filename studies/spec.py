@@ -35,6 +35,7 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     methods = ["cbf_qp", "mpc_cbf"]   #   to some envs / methods
     checkpoints = { balanced = { "safenav/Nav2D-v0" = "runs/w25" } }  # this variant's own
     train = { mix_weight = 0.25 }     # TrainConfig overrides for studies that train them
+                                      #   (train.env_options: env options of training only)
     retrain = true                    # the variant's env_options change training too
 
     [train]                           # --train-missing: TrainConfig fields (steps, seed, ...)
@@ -174,6 +175,25 @@ def _deep_merge(base: dict, over: dict) -> dict:
         else:
             out[k] = copy.deepcopy(v)
     return out
+
+
+_TRAIN_EXTRA = {"env_options", "progress"}
+
+
+def _check_train_table(table: Any, where: str, per_method: bool = False) -> None:
+    """A ``train`` table holds TrainConfig fields (plus ``env_options``, ``progress`` and,
+    in ``[train]``, ``method`` tables of per-method overrides); fail before any training."""
+    from learners.config import TrainConfig
+
+    if not isinstance(table, dict):
+        _fail(where, f"must be a table of TrainConfig fields, got {table!r}")
+    known = {f.name for f in dataclasses.fields(TrainConfig)} | _TRAIN_EXTRA
+    bad = sorted(set(table) - known - ({"method"} if per_method else set()))
+    if bad:
+        _fail(where, f"unknown TrainConfig field(s) {bad}")
+    if per_method:
+        for m, sub in table.get("method", {}).items():
+            _check_train_table(sub, f"{where}.method.{m}")
 
 
 def coerce_env_options(env_id: str, options: dict[str, Any], where: str = "env_options"):
@@ -327,6 +347,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                     _fail(vw, f"unknown {key[:-1]} {x!r}; known: {allowed}")
         if not isinstance(v.get("retrain", False), bool):
             _fail(vw, f"retrain must be true or false, got {v['retrain']!r}")
+        _check_train_table(v.get("train", {}), f"{vw}.train")
         for k, s in v.get("model_scale", {}).items():
             if not isinstance(s, int | float) or not s > 0:
                 _fail(vw, f"model_scale.{k} must be a positive factor, got {s!r}")
@@ -380,6 +401,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                     except Exception as e:  # a controller rejecting its options, etc.
                         _fail(vw, f"{type(e).__name__}: {e}")
                     runs.append(spec)
+    _check_train_table(doc.get("train", {}), f"{where}: [train]", per_method=True)
     seeds_eval = tuple(base + i for i in range(episodes))
     return Study(name=str(st.get("name", "study")), runs=tuple(runs), episode_seeds=seeds_eval,
                  repeats=repeats, record=min(record, episodes), envs=tuple(envs),

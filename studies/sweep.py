@@ -85,8 +85,14 @@ def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
         cfg = train_kwargs(train_table(study, variant, method))
         steps = int(cfg.pop("steps", 20_000))
         seed = int(cfg.pop("seed", 0))  # a variant may train another seed
-        # The policy is trained on the variant's environment (e.g. its alpha0).
-        env_opts = coerce_env_options(env_id, variant_env_options(study, variant, env_id))
+        # The policy is trained on the variant's environment (e.g. its alpha0), plus the
+        # training-only options of its `train.env_options` (e.g. exploring starts).
+        train_only = cfg.pop("env_options", {})
+        if not isinstance(train_only, dict):
+            raise StudyError(f"{study.name}: variant {variant!r}: train.env_options must be "
+                             f"a table of environment options, got {train_only!r}")
+        env_opts = coerce_env_options(
+            env_id, _deep_merge(variant_env_options(study, variant, env_id), train_only))
         log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "
             f"{cfg or 'defaults'}) into {d}")
         jobs.append(dict(env=env_id, method=method, seed=seed, steps=steps, out=d,

@@ -79,6 +79,9 @@ class NavEnvConfig(EnvConfig):
     the goal tolerance, or from which the goal is unreachable, are redrawn (up to 32 times;
     then the scene's own start is kept).
     None (the default) keeps the scene generator's start."""
+    approach_prob: float = 1.0
+    """Probability that an episode's start is moved by ``approach_start`` (exploring starts
+    in training: the other episodes keep the generator's start)."""
     start_speed: float = 0.0
     """AUV only: initial surge speed uniform in ``[0, start_speed]`` m/s (default: at rest)."""
 
@@ -98,6 +101,8 @@ class NavEnvConfig(EnvConfig):
                 raise ValueError("approach_start must be (gap_low, gap_high) with "
                                  f"0 <= gap_low <= gap_high, got {self.approach_start}")
             object.__setattr__(self, "approach_start", gap)
+        if not 0.0 <= self.approach_prob <= 1.0:
+            raise ValueError(f"approach_prob must lie in [0, 1], got {self.approach_prob}")
         if not self.start_speed >= 0:
             raise ValueError(f"start_speed must be >= 0, got {self.start_speed}")
         if self.velocity_obs not in VELOCITY_OBS:
@@ -160,7 +165,8 @@ class NavSim(BatchSim):
         self._published.clear()
         for i, rng in zip(rows, rngs, strict=True):
             scene = generate_scene(cfg.scene, rng)
-            if cfg.approach_start is not None:
+            if cfg.approach_start is not None and (
+                    cfg.approach_prob >= 1.0 or rng.uniform() < cfg.approach_prob):
                 scene = _approach_start(scene, cfg.approach_start, rng)
             self.scenes[i] = scene
             k = len(scene.obstacles)

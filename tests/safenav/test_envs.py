@@ -200,9 +200,25 @@ def test_approach_start_places_the_robot_near_an_obstacle_facing_it(env_id, gap)
     assert not np.allclose(plain.unwrapped.scene.start, env.unwrapped.scene.start)
 
 
+def test_approach_prob_moves_a_fraction_of_the_starts():
+    plain, some = gym.make("safenav/AUV2D-v0"), gym.make(
+        "safenav/AUV2D-v0", approach_start=(0.2, 1.0), approach_prob=0.5)
+    moved = []
+    for seed in range(60):
+        plain.reset(seed=seed)
+        some.reset(seed=seed)
+        h = some.unwrapped.sim.h[0]
+        moved.append(not np.allclose(plain.unwrapped.scene.start, some.unwrapped.scene.start))
+        if moved[-1]:
+            assert 0.0 <= h <= 1.0 + 1e-9
+    assert 15 <= sum(moved) <= 45  # about half of 60
+
+
 def test_start_options_are_validated():
     with pytest.raises(ValueError, match="approach_start must be"):
         gym.make("safenav/Nav2D-v0", approach_start=(1.0, 0.5))
+    with pytest.raises(ValueError, match="approach_prob must lie"):
+        gym.make("safenav/Nav2D-v0", approach_start=(0.0, 0.5), approach_prob=1.5)
     with pytest.raises(ValueError, match="start_speed applies to robot='auv' only"):
         gym.make("safenav/Nav2D-v0", start_speed=0.5)
 

@@ -132,14 +132,17 @@ retrain = true
 [[variants]]
 name = "seed=1"
 train = {{ seed = 1 }}
+[[variants]]
+name = "explore"
+train = {{ env_options = {{ approach_start = [0.0, 0.5] }} }}
 """)
     out = tmp_path / "abl"
     argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
     assert ablations.main(argv).empty  # no policies yet: everything skipped, nothing crashes
     # Two trainings at a time (each its own process), per-method budgets from [train].
     summary = ablations.main([*argv[:-3], "--workers", "2", "--no-progress", "--train-missing"])
-    assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1"] * 2
-    for variant in ("default", "alpha0=0.2", "seed=1"):
+    assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1", "explore"] * 2
+    for variant in ("default", "alpha0=0.2", "seed=1", "explore"):
         for method, steps in (("cac", 300), ("safety_only", 200)):
             run = json.loads((out / "policies" / "Nav2D-v0" / variant / method /
                               "config.json").read_text())
@@ -150,7 +153,31 @@ train = {{ seed = 1 }}
     trained = json.loads((out / "policies" / "Nav2D-v0" / "alpha0=0.2" / "cac" /
                           "config.json").read_text())
     assert trained["env_kwargs"]["alpha0"] == 0.2 and trained["env_kwargs"]["max_steps"] == 40
+    # train.env_options change training only: the evaluation keeps the generator's starts.
+    explore = json.loads((out / "policies" / "Nav2D-v0" / "explore" / "cac" /
+                          "config.json").read_text())
+    assert explore["env_kwargs"]["approach_start"] == [0.0, 0.5]
+    resolved = json.loads((out / "resolved.json").read_text())
+    assert "approach_start" not in json.dumps(
+        [r for r in resolved["study"]["runs"] if r["variant"] == "explore"])
     assert (out / "table.md").exists() and (out / "figures" / "ablations_Nav2D-v0.png").exists()
+
+
+def test_unknown_train_fields_fail_at_load():
+    from studies.spec import StudyError, parse_study
+
+    base = f"""
+[study]
+envs = ["{NAV}"]
+methods = ["cac"]
+"""
+    with pytest.raises(StudyError, match=r"\[train\]: unknown TrainConfig field\(s\) \['stepz'\]"):
+        parse_study(base + "[train]\nstepz = 3\n", check_build=False)
+    with pytest.raises(StudyError, match=r"method.cac: unknown TrainConfig field"):
+        parse_study(base + "[train]\nmethod = { cac = { nope = 1 } }\n", check_build=False)
+    with pytest.raises(StudyError, match=r"#1.train: unknown TrainConfig field"):
+        parse_study(base + '[[variants]]\nname = "v"\ntrain = { deltaa = 0.1 }\n',
+                    check_build=False)
 
 
 def test_a_variant_that_trains_never_falls_back_to_the_shipped_policy():
