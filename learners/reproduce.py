@@ -155,7 +155,8 @@ def stage2_diagnostics(log: pd.DataFrame, window: int = 1_000) -> dict[str, floa
     """What Stage 2 did to the certificate, from a per-update log (full, or the shipped
     every-50th row): the mean certificate over the last ``window`` updates of each stage,
     the share of Stage-2 rows with ``step . g1 < -1e-8`` (below round-off), the mean
-    ``cos(g1, g2)``. NaN for single-stage methods."""
+    ``cos(g1, g2)``, and for a run with a certificate guard the share of its recovery steps.
+    NaN for single-stage methods."""
     s1, s2 = log[log.stage == "stage1"], log[log.stage == "stage2"]
     if s1.empty or s2.empty:
         return dict.fromkeys(("cert end S1", "cert end S2", "S2 step.g1<0", "S2 cos(g1,g2)"),
@@ -164,9 +165,12 @@ def stage2_diagnostics(log: pd.DataFrame, window: int = 1_000) -> dict[str, floa
     def end(st: pd.DataFrame) -> float:
         return round(st.certificate_mean[st["update"] > st["update"].max() - window].mean(), 2)
 
-    return {"cert end S1": end(s1), "cert end S2": end(s2),
-            "S2 step.g1<0": round(float((s2.step_dot_g1 < -1e-8).mean()), 2),
-            "S2 cos(g1,g2)": round(s2.cos_g1_g2.mean(), 3)}
+    out = {"cert end S1": end(s1), "cert end S2": end(s2),
+           "S2 step.g1<0": round(float((s2.step_dot_g1 < -1e-8).mean()), 2),
+           "S2 cos(g1,g2)": round(s2.cos_g1_g2.mean(), 3)}
+    if "recovery" in s2 and s2.recovery.notna().any():  # runs with TrainConfig.cert_tolerance
+        out["S2 recovery"] = round(float(s2.recovery.dropna().mean()), 2)
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -162,8 +162,10 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     study = load_resolved(args.config, out, **kw)
     notes = [f"skipped {label}: {why}" for label, why in study.skipped]
     if study.missing_by_variant:
+        # (with --train-missing already given, the study file gained a variant meanwhile)
+        train_cmd = command if args.train_missing else f"{command} --train-missing"
         print(f"note: {len(study.missing_by_variant)} learned (variant, env, method) "
-              f"combinations have no checkpoint and were skipped; `{command} --train-missing` "
+              f"combinations have no checkpoint and were skipped; `{train_cmd}` "
               f"trains them with the study's [train] budget")
     if not study.runs:
         print(f"{name}: nothing to run")

@@ -112,3 +112,18 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     assert list(t.run) == ["v1/cac"] and t.method.iloc[0] == "cac"
     assert t[["wall min", "env steps/s", "updates/s"]].isna().all(axis=None)
     assert t["cert end S2"].iloc[0] == shipped_row["cert end S2"]
+
+
+def test_stage2_diagnostics_read_the_log():
+    from learners.reproduce import stage2_diagnostics
+
+    s1 = pd.DataFrame({"update": range(1, 11), "stage": "stage1", "certificate_mean": 0.9})
+    s2 = pd.DataFrame({"update": range(11, 21), "stage": "stage2",
+                       "certificate_mean": [0.8] * 5 + [0.6] * 5,
+                       "step_dot_g1": [1.0] * 9 + [-1.0], "cos_g1_g2": -0.1})
+    d = stage2_diagnostics(pd.concat([s1, s2]), window=5)
+    assert d == {"cert end S1": 0.9, "cert end S2": 0.6, "S2 step.g1<0": 0.1,
+                 "S2 cos(g1,g2)": -0.1}
+    guarded = pd.concat([s1, s2.assign(recovery=[1, 0, 0, 1, 0, 0, 0, 0, 0, 0])])
+    assert stage2_diagnostics(guarded, window=5)["S2 recovery"] == 0.2
+    assert np.isnan(stage2_diagnostics(s1)["cert end S2"])
