@@ -49,7 +49,7 @@ results: $(STAMP)
 	$(VPY) -m studies.compare --full --envs safenav/AUV2D-v0 \
 	    --methods cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
 	    --out results/compare_auv500_learned
-	$(VPY) -m studies.compare --envs safenav/AUV2D-v0 --methods mpc_cbf --episodes 100 \
+	$(VPY) -m studies.compare --envs safenav/AUV2D-v0 --methods mpc_cbf --episodes 500 \
 	    --out results/compare_auv_mpc
 	$(VPY) -m studies.collisions results/compare_auv500_learned
 	$(VPY) -m studies.ablations --config studies/configs/auv_sensing.toml --train-missing
