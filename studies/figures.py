@@ -422,9 +422,7 @@ def ablation_figures(results: Path) -> list[Path]:
         x = np.arange(len(te))
         fig, ax = plt.subplots(figsize=(max(6, 0.8 * len(te)), 3.8))
         for off, rate, c in ((-0.2, "success", "#2ca02c"), (0.2, "collision", "#d62728")):
-            # Clipped: at a rate of 0 or 1 the Wilson bound equals it up to round-off.
-            err = np.clip(np.vstack([te[rate] - te[f"{rate}_lo"],
-                                     te[f"{rate}_hi"] - te[rate]]) * 100, 0.0, None)
+            err = np.vstack([te[rate] - te[f"{rate}_lo"], te[f"{rate}_hi"] - te[rate]]) * 100
             ax.bar(x + off, 100 * te[rate], 0.4, yerr=err, color=c, alpha=0.7, label=rate,
                    capsize=2)
         ax.set_xticks(x, labels, fontsize=7, rotation=30, ha="right")

@@ -191,7 +191,13 @@ def _check_train_table(table: Any, where: str, per_method: bool = False) -> None
     bad = sorted(set(table) - known - ({"method"} if per_method else set()))
     if bad:
         _fail(where, f"unknown TrainConfig field(s) {bad}")
+    if not isinstance(table.get("env_options", {}), dict):
+        _fail(where, f"env_options must be a table of environment options, "
+                     f"got {table['env_options']!r}")
     if per_method:
+        if not isinstance(table.get("method", {}), dict):
+            _fail(where, f"method must be a table of per-method overrides, "
+                         f"got {table['method']!r}")
         for m, sub in table.get("method", {}).items():
             _check_train_table(sub, f"{where}.method.{m}")
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from studies.runner import add_backend_args, run_study, study_overrides
-from studies.spec import Study, StudyError, _deep_merge, coerce_env_options, load_study
+from studies.spec import Study, _deep_merge, coerce_env_options, load_study
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import display_table, summarize, to_latex, to_markdown
 
@@ -58,10 +58,7 @@ def train_table(study: Study, variant: str, method: str) -> dict:
     """The TrainConfig overrides of one missing policy: the study's ``[train]`` table, its
     ``method.<name>`` overrides, then the variant's ``train`` table."""
     base = {k: v for k, v in study.train.items() if k != "method"}
-    per_method = study.train.get("method", {})
-    if not isinstance(per_method, dict):
-        raise StudyError(f"{study.name}: [train] method must be a table of per-method "
-                         f"overrides, got {per_method!r}")
+    per_method = study.train.get("method", {})  # tables checked at load (spec)
     return {**base, **per_method.get(method, {}), **study.variant_train.get(variant, {})}
 
 
@@ -88,9 +85,6 @@ def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
         # The policy is trained on the variant's environment (e.g. its alpha0), plus the
         # training-only options of its `train.env_options` (e.g. exploring starts).
         train_only = cfg.pop("env_options", {})
-        if not isinstance(train_only, dict):
-            raise StudyError(f"{study.name}: variant {variant!r}: train.env_options must be "
-                             f"a table of environment options, got {train_only!r}")
         env_opts = coerce_env_options(
             env_id, _deep_merge(variant_env_options(study, variant, env_id), train_only))
         log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "

@@ -175,6 +175,11 @@ methods = ["cac"]
         parse_study(base + "[train]\nstepz = 3\n", check_build=False)
     with pytest.raises(StudyError, match=r"method.cac: unknown TrainConfig field"):
         parse_study(base + "[train]\nmethod = { cac = { nope = 1 } }\n", check_build=False)
+    with pytest.raises(StudyError, match=r"method must be a table of per-method"):
+        parse_study(base + "[train]\nmethod = 3\n", check_build=False)
+    with pytest.raises(StudyError, match=r"env_options must be a table"):
+        parse_study(base + '[[variants]]\nname = "v"\ntrain = { env_options = 1 }\n',
+                    check_build=False)
     with pytest.raises(StudyError, match=r"#1.train: unknown TrainConfig field"):
         parse_study(base + '[[variants]]\nname = "v"\ntrain = { deltaa = 0.1 }\n',
                     check_build=False)
