@@ -15,11 +15,19 @@ noise; every episode through ``safenav.run_episode``). Then, per (env, method):
 - the empirical safe-episode rate of each start state (an episode is safe when it ends
   without collision; the stricter "no CBF-condition violation" rate is reported too);
 - Spearman and Pearson correlation between the two over start states with 95% bootstrap
-  intervals (start states resampled), AUROC of ``c(s0)`` for "this rollout stays safe"
+  intervals (start states resampled); the split-half reliability of the safe rate itself
+  (Spearman of the even- against the odd-numbered rollouts' rates over start states,
+  Spearman-Brown corrected to all rollouts), which bounds how well *any* score can rank
+  the measured rates — low reliability means too few rollouts, not a poor critic; AUROC of ``c(s0)`` for "this rollout stays safe"
   over all rollouts (with a start-state bootstrap interval), and the expected calibration
   error of the reliability bins;
 - a ``V1`` heatmap over the workspace of the first start state's scene, the robot at rest
   heading toward the goal, noise-free sensing.
+
+A study's variants may name other checkpoints of a method (``[[variants]]`` with a
+``checkpoints`` table, e.g. critics trained with exploring starts,
+``configs/calibration_explore.toml``); results are keyed ``env|method`` for the default
+variant and ``env|method|variant`` otherwise.
 
 Writes into ``--out`` (default ``results/calibration/``): ``episodes.csv`` (every
 rollout), ``calibration.csv`` (one row per start state), ``stats.json``, ``table.md``,
@@ -101,15 +109,39 @@ def heatmap(spec: RunSpec, seed: int, critic, n: int = 60) -> dict[str, np.ndarr
             "goal_tolerance": np.float64(scene.goal_tolerance)}
 
 
+def result_key(env_id: str, method: str, variant: str = "default") -> str:
+    """Key of one (env, method, variant) in ``stats.json``: ``env|method[|variant]``."""
+    return f"{env_id}|{method}" + ("" if variant == "default" else f"|{variant}")
+
+
+def split_half_reliability(rollouts: pd.DataFrame, column: str = "safe") -> float:
+    """Spearman-Brown corrected split-half rank reliability of the per-start rate of
+    ``column``: the Spearman correlation over start states between the mean of the even-
+    and of the odd-numbered repeats, ``r``, stepped up to all repeats as ``2 r / (1 + r)``
+    when ``r > 0`` (the step-up holds for positive reliabilities; a negative ``r``, halves
+    that disagree, is returned as it is). In [-1, 1]; nan with fewer than two repeats per
+    start state or when either half is constant."""
+    if rollouts.repeat.nunique() < 2:
+        return float("nan")
+    half = rollouts.repeat.to_numpy() % 2
+    even = rollouts[half == 0].groupby("seed")[column].mean()
+    odd = rollouts[half == 1].groupby("seed")[column].mean()
+    even, odd = even.align(odd, join="inner")
+    r = spearman(even.to_numpy(), odd.to_numpy()) if len(even) >= 3 else float("nan")
+    return float(2 * r / (1 + r)) if r > 0 else float(r)
+
+
 def calibration_stats(per_start: pd.DataFrame, rollouts: pd.DataFrame,
                       rng: np.random.Generator, n_boot: int = 2000) -> dict[str, float]:
-    """Correlations (bootstrap CIs over start states), AUROC over rollouts, ECE."""
+    """Correlations (bootstrap CIs over start states), the safe rate's split-half
+    reliability, AUROC over rollouts, ECE."""
     c, rate = per_start.certificate.to_numpy(), per_start.safe_rate.to_numpy()
     out = {"start_states": len(per_start), "rollouts": len(rollouts),
            "safe_rate": float(rollouts.safe.mean()),
            "certificate_mean": float(c.mean()), "spearman": spearman(c, rate),
            "pearson": pearson(c, rate), "spearman_strict": spearman(
-               c, per_start.no_violation_rate.to_numpy())}
+               c, per_start.no_violation_rate.to_numpy()),
+           "rate_reliability": split_half_reliability(rollouts)}
     out["spearman_lo"], out["spearman_hi"] = bootstrap_corr(c, rate, rng, spearman, n_boot)
     out["pearson_lo"], out["pearson_hi"] = bootstrap_corr(c, rate, rng, pearson, n_boot)
     score = rollouts.certificate.to_numpy()
@@ -151,10 +183,11 @@ def analyse(study, rows: pd.DataFrame, out: Path, heatmaps: int = 1,
                            "no_violation_rate": g.no_violation.mean(),
                            "success_rate": g.outcome.apply(lambda o: (o == "success").mean()),
                            "rollouts": g.size()}).reset_index()
+        ps.insert(0, "variant", spec.variant)
         ps.insert(0, "method", spec.method)
         ps.insert(0, "env", spec.env_id)
         per_start_all.append(ps)
-        key = f"{spec.env_id}|{spec.method}"
+        key = result_key(spec.env_id, spec.method, spec.variant)
         stats[key] = calibration_stats(ps, r, np.random.default_rng(0))
         stats[key]["gamma"] = critic.gamma
         stats[key]["v1_target_action"] = critic.config.v1_target_action
@@ -162,8 +195,10 @@ def analyse(study, rows: pd.DataFrame, out: Path, heatmaps: int = 1,
         has_scene = hasattr(safenav.env_class(spec.env_id).default_config, "scene")
         for s in study.episode_seeds[:heatmaps if has_scene else 0]:
             hm = heatmap(spec, s, critic)
-            meta = {"env": spec.env_id, "method": spec.method, "seed": int(s)}
+            meta = {"env": spec.env_id, "method": spec.method, "seed": int(s),
+                    "variant": spec.variant}
             name = f"heatmap_{spec.env_id.split('/')[-1]}_{spec.method}"
+            name += "" if spec.variant == "default" else f"_{spec.variant}"
             name += "" if heatmaps == 1 else f"_{s}"
             with atomic_write(out / f"{name}.npz", "wb") as f:
                 np.savez_compressed(f, meta=np.array(json.dumps(meta)), **hm)
@@ -177,16 +212,20 @@ def analyse(study, rows: pd.DataFrame, out: Path, heatmaps: int = 1,
 
 def stats_table(stats: dict) -> pd.DataFrame:
     rows = []
+    variants = any(key.count("|") > 1 for key in stats)
     for key, s in stats.items():
-        env, method = key.split("|")
+        env, method, *variant = key.split("|")
         rows.append({
-            "env": env, "method": method, "start states": s["start_states"],
+            "env": env, "method": method,
+            **({"variant": variant[0] if variant else "default"} if variants else {}),
+            "start states": s["start_states"],
             "rollouts": s["rollouts"], "safe %": f"{100 * s['safe_rate']:.1f}",
             "mean c(s0)": f"{s['certificate_mean']:.3f}",
             "Spearman": f"{s['spearman']:.3f} [{s['spearman_lo']:.3f}, {s['spearman_hi']:.3f}]",
             "Pearson": f"{s['pearson']:.3f} [{s['pearson_lo']:.3f}, {s['pearson_hi']:.3f}]",
             "AUROC": f"{s['auroc']:.3f} [{s['auroc_lo']:.3f}, {s['auroc_hi']:.3f}]",
-            "ECE": f"{s['ece']:.3f}"})
+            "ECE": f"{s['ece']:.3f}",
+            "rate reliability": f"{s.get('rate_reliability', float('nan')):.3f}"})
     return pd.DataFrame(rows)
 
 

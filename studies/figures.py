@@ -327,17 +327,21 @@ def calibration_figures(results: Path) -> list[Path]:
     if not path.exists():
         _skip("calibration", str(path))
         return []
+    from studies.calibration import result_key
     from studies.stats import reliability_bins
 
     df = pd.read_csv(path)
     stats = json.loads((results / "stats.json").read_text()) if \
         (results / "stats.json").exists() else {}
     written = []
-    for (env, method), g in df.groupby(["env", "method"], sort=False):
+    if "variant" not in df:  # files written before variants were recorded
+        df["variant"] = "default"
+    for (env, method, variant), g in df.groupby(["env", "method", "variant"], sort=False):
+        default = variant == "default"
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 4))
         a1.scatter(g.certificate, g.safe_rate, s=12, alpha=0.6, color=color(method))
         a1.plot([0, 1], [0, 1], "k:", lw=0.8)
-        s = stats.get(f"{env}|{method}", {})
+        s = stats.get(result_key(env, method, variant), {})
         if s:
             a1.set_title(f"Spearman {s['spearman']:.2f} [{s['spearman_lo']:.2f}, "
                          f"{s['spearman_hi']:.2f}], AUROC {s['auroc']:.2f}", fontsize=9)
@@ -350,10 +354,12 @@ def calibration_figures(results: Path) -> list[Path]:
         a2.set_xlabel("certificate bin")
         a2.set_ylabel("mean safe rate in bin")
         a2.set_title("reliability", fontsize=9)
-        fig.suptitle(f"{_short(env)} {method}: safety-critic calibration "
+        label = method if default else f"{method} [{variant}]"
+        fig.suptitle(f"{_short(env)} {label}: safety-critic calibration "
                      f"({len(g)} start states)", fontsize=10)
         fig.tight_layout()
-        written += save(fig, results / "figures" / f"calibration_{_short(env)}_{method}")
+        name = f"calibration_{_short(env)}_{method}" + ("" if default else f"_{variant}")
+        written += save(fig, results / "figures" / name)
     for p in sorted(results.glob("heatmap_*.npz")):
         with np.load(p, allow_pickle=False) as z:
             d = {k: z[k] for k in z.files}
@@ -367,7 +373,9 @@ def calibration_figures(results: Path) -> list[Path]:
              "robot_radius": d["robot_radius"], "safety_margin": d["safety_margin"],
              "goal_tolerance": d["goal_tolerance"]}
         draw_scene(ax, t)
-        ax.set_title(f"{_short(meta['env'])} {meta['method']}, scene {meta['seed']}\n"
+        v = meta.get("variant", "default")
+        label = meta["method"] + ("" if v == "default" else f" [{v}]")
+        ax.set_title(f"{_short(meta['env'])} {label}, scene {meta['seed']}\n"
                      f"c(s) at rest, heading toward the goal", fontsize=9)
         written += save(fig, results / "figures" / p.stem)
     return written

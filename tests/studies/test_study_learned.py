@@ -73,6 +73,8 @@ def test_calibration_end_to_end(tiny_checkpoint, tmp_path):
     assert s["start_states"] == 4 and s["rollouts"] == 12
     per_start = pd.read_csv(out / "calibration.csv")
     assert len(per_start) == 4 and (per_start.rollouts == 3).all()
+    assert (per_start.variant == "default").all()
+    assert -1.0 <= s["rate_reliability"] <= 1.0 or np.isnan(s["rate_reliability"])
     # the certificate is the critic's at each start state's first observation
     import gymnasium as gym
 

@@ -89,3 +89,10 @@ def test_calibration_figure_from_files(tmp_path):
     written = figures.calibration_figures(tmp_path)
     assert {p.name for p in written} == {"calibration_Nav2D-v0_cac.png",
                                          "calibration_Nav2D-v0_cac.pdf"}
+    # a non-default variant gets its own figure beside the default's
+    df = pd.read_csv(tmp_path / "calibration.csv")
+    df["variant"] = "default"
+    pd.concat([df, df.assign(variant="explore")]).to_csv(tmp_path / "calibration.csv",
+                                                         index=False)
+    names = {p.name for p in figures.calibration_figures(tmp_path)}
+    assert {"calibration_Nav2D-v0_cac.png", "calibration_Nav2D-v0_cac_explore.png"} <= names

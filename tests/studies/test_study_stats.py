@@ -66,3 +66,48 @@ def test_reliability_bins_and_ece():
     np.testing.assert_array_equal(b["count"], [1, 2, 2])
     # |0.05 - 0| * 1 + |0.15 - 0.5| * 2 + |1.075 - 1| * 2, over 5
     assert expected_calibration_error(s, o) == pytest.approx((0.05 + 0.7 + 0.15) / 5)
+
+
+def _rollouts(safe: np.ndarray) -> "pd.DataFrame":
+    """Rollout rows from a (start states, repeats) array of safe outcomes."""
+    import pandas as pd
+
+    n, k = safe.shape
+    return pd.DataFrame({"seed": np.repeat(np.arange(n), k), "repeat": np.tile(np.arange(k), n),
+                         "safe": safe.ravel().astype(float)})
+
+
+def test_split_half_reliability_extremes_and_hand_case():
+    from studies.calibration import split_half_reliability
+
+    rng = np.random.default_rng(0)
+    # outcomes fixed by the start state: the halves agree perfectly
+    fixed = np.repeat(rng.random(50)[:, None] < 0.5, 10, axis=1)
+    assert split_half_reliability(_rollouts(fixed)) == pytest.approx(1.0)
+    # coin flips that ignore the start state: no reliable ranking to find
+    noise = rng.random((400, 10)) < 0.5
+    assert abs(split_half_reliability(_rollouts(noise))) < 0.3
+    # hand case: even repeats (0, 2) vs odd (1, 3), Spearman then 2r / (1 + r)
+    safe = np.array([[1, 1, 1, 1], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+    even, odd = safe[:, 0::2].mean(1), safe[:, 1::2].mean(1)
+    r = scipy.stats.spearmanr(even, odd).statistic
+    assert split_half_reliability(_rollouts(safe)) == pytest.approx(2 * r / (1 + r))
+    assert np.isnan(split_half_reliability(_rollouts(safe[:, :1])))  # one repeat: undefined
+    # halves that disagree: the negative correlation as it is, not stepped up below -1
+    anti = np.array([[1, 0], [0, 1], [1, 0], [0, 1], [1, 1]])
+    r = scipy.stats.spearmanr(anti[:, 0], anti[:, 1]).statistic
+    assert r < 0 and split_half_reliability(_rollouts(anti)) == pytest.approx(r)
+
+
+def test_calibration_result_keys_name_non_default_variants():
+    from studies.calibration import result_key, stats_table
+
+    assert result_key("safenav/AUV2D-v0", "cac") == "safenav/AUV2D-v0|cac"
+    assert result_key("safenav/AUV2D-v0", "cac", "explore") == "safenav/AUV2D-v0|cac|explore"
+    s = {"start_states": 4, "rollouts": 8, "safe_rate": 0.5, "certificate_mean": 0.5,
+         "spearman": 0.1, "spearman_lo": 0.0, "spearman_hi": 0.2, "pearson": 0.1,
+         "pearson_lo": 0.0, "pearson_hi": 0.2, "auroc": 0.6, "auroc_lo": 0.5, "auroc_hi": 0.7,
+         "ece": 0.1, "rate_reliability": 0.9}
+    t = stats_table({"e|cac": s, "e|cac|explore": s})
+    assert t.variant.tolist() == ["default", "explore"]
+    assert "variant" not in stats_table({"e|cac": s})
