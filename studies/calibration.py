@@ -18,9 +18,9 @@ noise; every episode through ``safenav.run_episode``). Then, per (env, method):
   intervals (start states resampled); the split-half reliability of the safe rate itself
   (Spearman of the even- against the odd-numbered rollouts' rates over start states,
   Spearman-Brown corrected to all rollouts), which bounds how well *any* score can rank
-  the measured rates — low reliability means too few rollouts, not a poor critic; AUROC of ``c(s0)`` for "this rollout stays safe"
-  over all rollouts (with a start-state bootstrap interval), and the expected calibration
-  error of the reliability bins;
+  the measured rates — low reliability means too few rollouts, not a poor critic; AUROC
+  of ``c(s0)`` for "this rollout stays safe" over all rollouts (with a start-state
+  bootstrap interval), and the expected calibration error of the reliability bins;
 - a ``V1`` heatmap over the workspace of the first start state's scene, the robot at rest
   heading toward the goal, noise-free sensing.
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 import scipy.stats
 
@@ -68,10 +69,8 @@ def test_reliability_bins_and_ece():
     assert expected_calibration_error(s, o) == pytest.approx((0.05 + 0.7 + 0.15) / 5)
 
 
-def _rollouts(safe: np.ndarray) -> "pd.DataFrame":
+def _rollouts(safe: np.ndarray) -> pd.DataFrame:
     """Rollout rows from a (start states, repeats) array of safe outcomes."""
-    import pandas as pd
-
     n, k = safe.shape
     return pd.DataFrame({"seed": np.repeat(np.arange(n), k), "repeat": np.tile(np.arange(k), n),
                          "safe": safe.ravel().astype(float)})
