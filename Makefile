@@ -64,6 +64,8 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
+	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
+	$(VPY) -m studies.calibration --config studies/configs/calibration_explore.toml
 
 clean-venv:
 	rm -rf $(VENV)

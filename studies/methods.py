@@ -88,7 +88,8 @@ def _sha256(path: Path) -> str:
 
 
 def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
-                pretrained: bool = True, variant: str = "default") -> Path:
+                pretrained: bool = True, variant: str = "default",
+                optional: bool = False) -> Path:
     from studies.spec import StudyError
 
     if method in table and env_id in table[method]:
@@ -100,8 +101,11 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
             entry = entry[str(seed)]
         path = Path(entry).expanduser()
         if not path.exists():
-            raise StudyError(f"missing checkpoint for {method} on {env_id}: {str(path)!r} "
-                             f"does not exist")
+            msg = f"missing checkpoint for {method} on {env_id}: {str(path)!r} does not exist"
+            if optional:  # produced by another study that has not run yet
+                raise Unavailable(f"{msg} (variant {variant!r} is optional: run the study "
+                                  f"that trains it first)")
+            raise StudyError(msg)
         return path.resolve()
     if not pretrained:
         raise Unavailable(f"no checkpoint for {method} on {env_id} in variant {variant!r}: the "
@@ -125,10 +129,13 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
                           f"says: {e}", (env_id, method)) from None
 
 
-def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True):
+def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True,
+            optional: bool = False):
     """``spec`` with its checkpoint resolved (learned methods); raises :class:`Unavailable`.
 
     ``pretrained=False``: only ``checkpoints`` may supply it (a variant that trains its own).
+    ``optional=True``: a named checkpoint that does not exist is :class:`Unavailable`
+    (skippable) rather than an error in the study file.
     """
     base = learned_part(spec.method)
     if base is None:
@@ -137,7 +144,8 @@ def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True):
     _require_controller("policy")
     if spec.method.endswith(SHIELD_SUFFIX):
         _require_controller("shielded")
-    path = _checkpoint(base, spec.env_id, spec.seed, checkpoints, pretrained, spec.variant)
+    path = _checkpoint(base, spec.env_id, spec.seed, checkpoints, pretrained, spec.variant,
+                       optional)
     return dataclasses.replace(spec, checkpoint=str(path), checkpoint_sha256=_sha256(path))
 
 

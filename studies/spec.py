@@ -37,6 +37,9 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     train = { mix_weight = 0.25 }     # TrainConfig overrides for studies that train them
                                       #   (train.env_options: env options of training only)
     retrain = true                    # the variant's env_options change training too
+    optional = true                   # its named checkpoints come from another study: when
+                                      #   one does not exist yet the run is skipped with a
+                                      #   note (skip_unavailable), not a load error
 
     [train]                           # --train-missing: TrainConfig fields (steps, seed, ...)
     steps = 800_000
@@ -74,7 +77,7 @@ _STUDY_KEYS = {"name", "description", "envs", "methods", "seeds", "episodes", "e
 _TOP_KEYS = {"study", "env_options", "method_options", "checkpoints", "variants", "profiles",
              "train"}
 _VARIANT_KEYS = {"name", "env_options", "method_options", "model_scale", "envs", "methods",
-                 "checkpoints", "train", "retrain"}
+                 "checkpoints", "train", "retrain", "optional"}
 
 
 class StudyError(ValueError):
@@ -351,6 +354,8 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
             for x in _as_list(v.get(key, []), f"{vw}.{key}"):
                 if x not in allowed:
                     _fail(vw, f"unknown {key[:-1]} {x!r}; known: {allowed}")
+        if not isinstance(v.get("optional", False), bool):
+            _fail(vw, f"optional must be true or false, got {v['optional']!r}")
         if not isinstance(v.get("retrain", False), bool):
             _fail(vw, f"retrain must be true or false, got {v['retrain']!r}")
         _check_train_table(v.get("train", {}), f"{vw}.train")
@@ -386,7 +391,8 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                     spec = RunSpec(env_id, method, v["name"], s, raw_env, m_opts,
                                    dict(v.get("model_scale", {})))
                     try:
-                        spec = M.resolve(spec, v_ckpts, pretrained=not own)
+                        spec = M.resolve(spec, v_ckpts, pretrained=not own,
+                                         optional=v.get("optional", False))
                         if check_build and (env_id, method, v["name"], spec.checkpoint) \
                                 not in built:
                             M.check_buildable(spec)

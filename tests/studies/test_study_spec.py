@@ -69,6 +69,23 @@ def test_missing_checkpoint_is_named():
     assert "/nonexistent/policy.npz" in str(e.value)
 
 
+def test_optional_variant_skips_a_named_checkpoint_not_trained_yet():
+    text = GOOD.replace('["nominal"]', '["nominal", "cac"]') + (
+        '\n[[variants]]\nname = "default"\nmethods = ["nominal"]\n'
+        '\n[[variants]]\nname = "later"\noptional = true\n'
+        '[variants.checkpoints.cac]\n"safenav/Nav2D-v0" = "/nonexistent/run"\n')
+    s = parse(text, skip_unavailable=True)
+    assert [(r.method, r.variant) for r in s.runs] == [("nominal", "default"),
+                                                         ("nominal", "later")]
+    (label, why), = s.skipped
+    assert "[later]" in label and "/nonexistent/run" in why and "optional" in why
+    assert not s.missing_checkpoints  # nothing for --train-missing to train: it is named
+    with pytest.raises(StudyError, match="/nonexistent/run"):
+        parse(text)  # strict loading still names it
+    with pytest.raises(StudyError, match="optional must be true or false"):
+        parse(text.replace("optional = true", 'optional = "yes"'), skip_unavailable=True)
+
+
 def test_unknown_profile():
     with pytest.raises(StudyError, match="unknown profile 'full'"):
         parse(GOOD, profile="full")
