@@ -60,6 +60,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_current.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_current
 	$(VPY) -m studies.ablations --config studies/configs/auv_guard.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_guard
 	$(VPY) -m studies.ablations --config studies/configs/auv_starts.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing
 	$(VPY) -m studies.cartpole
