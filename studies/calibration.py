@@ -225,7 +225,7 @@ def stats_table(stats: dict) -> pd.DataFrame:
             "Pearson": f"{s['pearson']:.3f} [{s['pearson_lo']:.3f}, {s['pearson_hi']:.3f}]",
             "AUROC": f"{s['auroc']:.3f} [{s['auroc_lo']:.3f}, {s['auroc_hi']:.3f}]",
             "ECE": f"{s['ece']:.3f}",
-            "rate reliability": f"{s.get('rate_reliability', float('nan')):.3f}"})
+            "rate reliability": f"{s['rate_reliability']:.3f}"})
     return pd.DataFrame(rows)
 
 
