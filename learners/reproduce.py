@@ -65,6 +65,12 @@ RECIPES: dict[tuple[str, str], dict] = {
 LOG_STRIDE = 50
 
 
+def read_log(path: str | Path) -> pd.DataFrame:
+    """A training ``log.csv`` (learners/trainer.py), its text column typed as text (it is
+    empty outside Stage 2, which would otherwise make pandas guess per chunk)."""
+    return pd.read_csv(path, dtype={"restricted_status": str})
+
+
 def _slug(env_id: str) -> str:
     return env_id.replace("/", "__")
 
@@ -78,7 +84,7 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     shutil.copy2(run_dir / "config.json", dest / "config.json")
     shutil.copy2(run_dir / "summary.json", dest / "summary.json")
     slim_checkpoint(run_dir / "checkpoint.pt", dest / "checkpoint.pt")
-    log = pd.read_csv(run_dir / "log.csv")
+    log = read_log(run_dir / "log.csv")
     log.iloc[::LOG_STRIDE].to_csv(dest / "log.csv", index=False)
     config = json.loads((run_dir / "config.json").read_text())
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -147,7 +153,7 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
                      "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
-                     **stage2_diagnostics(pd.read_csv(d / "log.csv"))})
+                     **stage2_diagnostics(read_log(d / "log.csv"))})
     return pd.DataFrame(rows)
 
 

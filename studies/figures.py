@@ -261,13 +261,15 @@ def _curves(ax, log: pd.DataFrame, col: str, label: str, c: str, smooth: int = 1
 
 def training_figures(results: Path, logs: dict[tuple[str, str], Path]) -> list[Path]:
     """Fig. 2 (Stage 1), Fig. 3 (goal-only) and CAC against unrestricted, per environment."""
+    from learners.reproduce import read_log  # (torch: only for the training curves)
+
     written = []
     out = results / "figures"
     envs = sorted({e for e, _ in logs})
     if not logs:
         _skip("training curves", "log.csv beside the learned checkpoints (or --logs DIR)")
     for env in envs:
-        read = {m: pd.read_csv(d / "log.csv") for (e, m), d in logs.items() if e == env}
+        read = {m: read_log(d / "log.csv") for (e, m), d in logs.items() if e == env}
         stage1 = read.get("safety_only")
         if stage1 is None and "cac" in read:
             stage1 = read["cac"][read["cac"].stage == "stage1"]

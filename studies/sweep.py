@@ -87,8 +87,8 @@ def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
         train_only = cfg.pop("env_options", {})
         env_opts = coerce_env_options(
             env_id, _deep_merge(variant_env_options(study, variant, env_id), train_only))
-        log(f"training {method} on {env_id} for variant {variant} ({steps} env steps, "
-            f"{cfg or 'defaults'}"
+        log(f"training {method} on {env_id} for variant {variant} (seed {seed}, {steps} "
+            f"env steps, {cfg or 'defaults'}"
             + (f", training-only env options {train_only}" if train_only else "")
             + f") into {d}")
         jobs.append(dict(env=env_id, method=method, seed=seed, steps=steps, out=d,

@@ -1,6 +1,8 @@
 """Shipped weights: layout, loading through the public API, the slim checkpoint, errors;
 and (slow) a short retraining that must reach a documented bar."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pandas as pd
@@ -11,7 +13,7 @@ import controllers
 import learners
 import safenav
 from learners.checkpoint import shipped
-from learners.reproduce import RECIPES, install, summary_table
+from learners.reproduce import RECIPES, install, read_log, summary_table
 
 NAV = "safenav/Nav2D-v0"
 
@@ -127,3 +129,21 @@ def test_stage2_diagnostics_read_the_log():
     guarded = pd.concat([s1, s2.assign(recovery=[1, 0, 0, 1, 0, 0, 0, 0, 0, 0])])
     assert stage2_diagnostics(guarded, window=5)["S2 recovery"] == 0.2
     assert np.isnan(stage2_diagnostics(s1)["cert end S2"])
+
+
+def test_read_log_types_the_stage2_status_column_without_guessing(tmp_path):
+    # Stage 1 leaves `restricted_status` empty for a long stretch: pandas' chunked type
+    # guessing would see floats first, then text (and warn); read_log reads it as text.
+    n1, n2 = 300_000, 10
+    log = pd.DataFrame({
+        "update": np.arange(n1 + n2),
+        "stage": ["stage1"] * n1 + ["stage2"] * n2,
+        "restricted_status": [""] * n1 + ["recovery", "optimal"] * (n2 // 2),
+    })
+    log.to_csv(tmp_path / "log.csv", index=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read = read_log(tmp_path / "log.csv")
+    s2 = read[read.stage == "stage2"].restricted_status
+    assert list(s2[:2]) == ["recovery", "optimal"]
+    assert read.restricted_status[:n1].isna().all()
