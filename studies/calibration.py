@@ -21,6 +21,17 @@ noise; every episode through ``safenav.run_episode``). Then, per (env, method):
   the measured rates — low reliability means too few rollouts, not a poor critic; AUROC
   of ``c(s0)`` for "this rollout stays safe" over all rollouts (with a start-state
   bootstrap interval), and the expected calibration error of the reliability bins;
+- the same Spearman correlation against the *discounted* safety of the rollouts,
+  ``1 - gamma^T`` for a collision after ``T`` steps and 1 otherwise
+  (:func:`discounted_safety`): the Monte-Carlo value of what ``c(s0)`` estimates, up to the
+  steps with ``r1 < 1`` before the end and the critic's bootstrap at a timeout. With
+  ``gamma = 0.99`` a collision after 300 steps costs the certificate 0.05 and the safe rate
+  a whole episode, so a critic can rank its own target well and the safe rate poorly: the
+  two correlations side by side say which of the two a miss is;
+- the *Spearman ceiling* (:func:`spearman_ceiling`): the largest Spearman correlation any
+  score without ties can reach against the measured safe rates. Start states that are
+  all safe in every rollout tie; when most do, even a perfect ranking of the others
+  correlates weakly, and a target above the ceiling cannot be met on that start set;
 - a ``V1`` heatmap over the workspace of the first start state's scene, the robot at rest
   heading toward the goal, noise-free sensing.
 
@@ -131,6 +142,32 @@ def split_half_reliability(rollouts: pd.DataFrame, column: str = "safe") -> floa
     return float(2 * r / (1 + r)) if r > 0 else float(r)
 
 
+def spearman_ceiling(rate: np.ndarray) -> float:
+    """The largest Spearman correlation between ``rate`` and any score without ties.
+
+    Spearman is the Pearson correlation of the ranks; ``rate``'s ranks are fixed (ties
+    share their mean rank) and the score's ranks are a permutation of ``1..n``. Within a
+    group of tied rates only the sum of the score ranks it receives matters, so the
+    maximum gives every group the block of ranks that its rate's order implies: the
+    score that sorts like ``rate``, ties broken in any order. nan when ``rate`` is constant.
+    """
+    from scipy.stats import rankdata
+
+    rate = np.asarray(rate, dtype=float)
+    return spearman(rankdata(rate, method="ordinal").astype(float), rate)
+
+
+def discounted_safety(outcome: pd.Series, steps: pd.Series, gamma: float) -> np.ndarray:
+    """Per rollout: ``1 - gamma^steps`` if it ended in a collision, else 1 — the
+    normalised discounted safety return ``(1 - gamma) sum_t gamma^t r1_t`` of an episode
+    whose ``r1`` is 1 until an absorbing collision (0 ever after), a goal (1 ever after) or
+    a time limit (taken as safe ever after)."""
+    if not 0.0 < gamma < 1.0:
+        raise ValueError(f"gamma must be in (0, 1), got {gamma}")
+    hit = (outcome.to_numpy() == "collision")
+    return np.where(hit, 1.0 - gamma ** steps.to_numpy(dtype=float), 1.0)
+
+
 def calibration_stats(per_start: pd.DataFrame, rollouts: pd.DataFrame,
                       rng: np.random.Generator, n_boot: int = 2000) -> dict[str, float]:
     """Correlations (bootstrap CIs over start states), the safe rate's split-half
@@ -141,8 +178,15 @@ def calibration_stats(per_start: pd.DataFrame, rollouts: pd.DataFrame,
            "certificate_mean": float(c.mean()), "spearman": spearman(c, rate),
            "pearson": pearson(c, rate), "spearman_strict": spearman(
                c, per_start.no_violation_rate.to_numpy()),
-           "rate_reliability": split_half_reliability(rollouts)}
+           "rate_reliability": split_half_reliability(rollouts),
+           "spearman_ceiling": spearman_ceiling(rate)}
     out["spearman_lo"], out["spearman_hi"] = bootstrap_corr(c, rate, rng, spearman, n_boot)
+    if "discounted_safe" in per_start:
+        disc = per_start.discounted_safe.to_numpy()
+        out["spearman_discounted"] = spearman(c, disc)
+        out["spearman_discounted_lo"], out["spearman_discounted_hi"] = bootstrap_corr(
+            c, disc, rng, spearman, n_boot)
+        out["discounted_safe_mean"] = float(disc.mean())
     out["pearson_lo"], out["pearson_hi"] = bootstrap_corr(c, rate, rng, pearson, n_boot)
     score = rollouts.certificate.to_numpy()
     label = rollouts.safe.to_numpy()
@@ -178,8 +222,10 @@ def analyse(study, rows: pd.DataFrame, out: Path, heatmaps: int = 1,
         r["certificate"] = r.seed.map(cert)
         r["safe"] = (r.outcome != "collision").astype(float)
         r["no_violation"] = (r.cbf_violations == 0).astype(float)
+        r["discounted_safe"] = discounted_safety(r.outcome, r.steps, critic.gamma)
         g = r.groupby("seed", sort=True)
         ps = pd.DataFrame({"certificate": g.certificate.first(), "safe_rate": g.safe.mean(),
+                           "discounted_safe": g.discounted_safe.mean(),
                            "no_violation_rate": g.no_violation.mean(),
                            "success_rate": g.outcome.apply(lambda o: (o == "success").mean()),
                            "rollouts": g.size()}).reset_index()
@@ -225,7 +271,12 @@ def stats_table(stats: dict) -> pd.DataFrame:
             "Pearson": f"{s['pearson']:.3f} [{s['pearson_lo']:.3f}, {s['pearson_hi']:.3f}]",
             "AUROC": f"{s['auroc']:.3f} [{s['auroc_lo']:.3f}, {s['auroc_hi']:.3f}]",
             "ECE": f"{s['ece']:.3f}",
-            "rate reliability": f"{s['rate_reliability']:.3f}"})
+            **({"Spearman vs discounted": f"{s['spearman_discounted']:.3f} "
+                f"[{s['spearman_discounted_lo']:.3f}, {s['spearman_discounted_hi']:.3f}]"}
+               if "spearman_discounted" in s else {}),
+            "rate reliability": f"{s['rate_reliability']:.3f}",
+            **({"Spearman ceiling": f"{s['spearman_ceiling']:.3f}"}
+               if "spearman_ceiling" in s else {})})
     return pd.DataFrame(rows)
 
 

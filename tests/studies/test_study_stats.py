@@ -110,3 +110,62 @@ def test_calibration_result_keys_name_non_default_variants():
     t = stats_table({"e|cac": s, "e|cac|explore": s})
     assert t.variant.tolist() == ["default", "explore"]
     assert "variant" not in stats_table({"e|cac": s})
+
+
+def test_discounted_safety_is_the_discounted_r1_return_of_an_all_ones_episode():
+    from studies.calibration import discounted_safety
+
+    g = 0.99
+    outcome = pd.Series(["collision", "success", "timeout", "collision"])
+    steps = pd.Series([1, 50, 400, 300])
+    d = discounted_safety(outcome, steps, g)
+    # (1 - g) sum_{t < T} g^t for the collision's T transitions; 1 for safe ends
+    np.testing.assert_allclose(d, [1 - g, 1.0, 1.0, (1 - g) * sum(g**t for t in range(300))])
+    assert d[3] == pytest.approx(1 - g**300) and d[3] > 0.95  # a late collision costs ~5%
+    with pytest.raises(ValueError, match="gamma"):
+        discounted_safety(outcome, steps, 1.0)
+
+
+def test_calibration_stats_separate_the_certificates_target_from_the_safe_rate():
+    # A critic that ranks start states by how soon they collide (its own discounted
+    # target) while every start state collides in half its rollouts, late or early.
+    from studies.calibration import calibration_stats, discounted_safety, stats_table
+
+    rng = np.random.default_rng(1)
+    n, k, g = 40, 4, 0.99
+    when = rng.uniform(20, 400, n)  # each start state's collision step
+    rows = pd.DataFrame({"seed": np.repeat(np.arange(n), k), "repeat": np.tile(np.arange(k), n),
+                         "outcome": np.tile(["collision", "success"] * (k // 2), n),
+                         "steps": np.repeat(when.round(), k)})
+    rows["safe"] = (rows.outcome != "collision").astype(float)
+    rows["discounted_safe"] = discounted_safety(rows.outcome, rows.steps, g)
+    cert = 1 - 0.5 * g**when
+    rows["certificate"] = np.repeat(cert, k)
+    gr = rows.groupby("seed")
+    ps = pd.DataFrame({"seed": np.arange(n), "certificate": cert, "safe_rate": gr.safe.mean(),
+                       "no_violation_rate": gr.safe.mean(),
+                       "discounted_safe": gr.discounted_safe.mean()})
+    ps["safe_rate"] += rng.normal(0, 1e-3, n)  # the same rate everywhere, up to ties
+    s = calibration_stats(ps, rows, np.random.default_rng(0), n_boot=200)
+    assert s["spearman_discounted"] == pytest.approx(1.0)
+    assert abs(s["spearman"]) < 0.5
+    assert s["spearman_discounted_lo"] <= 1.0 <= s["spearman_discounted_hi"] + 1e-12
+    assert "Spearman vs discounted" in stats_table({"e|cac": s}).columns
+
+
+def test_spearman_ceiling_is_the_best_any_tie_free_score_reaches():
+    import itertools
+
+    from studies.calibration import spearman_ceiling
+    from studies.stats import spearman
+
+    rate = np.array([1.0, 1.0, 1.0, 0.5, 1.0, 0.0, 0.5])
+    best = max(spearman(np.array(p, float), rate)
+               for p in itertools.permutations(range(len(rate))))
+    assert spearman_ceiling(rate) == pytest.approx(best)
+    assert best < 1.0
+    assert spearman_ceiling(np.array([0.1, 0.4, 0.3, 0.9])) == pytest.approx(1.0)  # no ties
+    # 93 of 100 start states always safe: no score can reach 0.7 against these rates
+    rate = np.r_[np.ones(93), np.linspace(0.0, 0.9, 7)]
+    assert spearman_ceiling(rate) < 0.5
+    assert np.isnan(spearman_ceiling(np.ones(10)))
