@@ -181,12 +181,6 @@ def calibration_stats(per_start: pd.DataFrame, rollouts: pd.DataFrame,
            "rate_reliability": split_half_reliability(rollouts),
            "spearman_ceiling": spearman_ceiling(rate)}
     out["spearman_lo"], out["spearman_hi"] = bootstrap_corr(c, rate, rng, spearman, n_boot)
-    if "discounted_safe" in per_start:
-        disc = per_start.discounted_safe.to_numpy()
-        out["spearman_discounted"] = spearman(c, disc)
-        out["spearman_discounted_lo"], out["spearman_discounted_hi"] = bootstrap_corr(
-            c, disc, rng, spearman, n_boot)
-        out["discounted_safe_mean"] = float(disc.mean())
     out["pearson_lo"], out["pearson_hi"] = bootstrap_corr(c, rate, rng, pearson, n_boot)
     score = rollouts.certificate.to_numpy()
     label = rollouts.safe.to_numpy()
@@ -201,6 +195,12 @@ def calibration_stats(per_start: pd.DataFrame, rollouts: pd.DataFrame,
     out["auroc_lo"], out["auroc_hi"] = (np.quantile(boots, [0.025, 0.975]).tolist()
                                         if len(boots) else (float("nan"), float("nan")))
     out["ece"] = expected_calibration_error(c, rate)
+    if "discounted_safe" in per_start:  # (after the draws above: their intervals unchanged)
+        disc = per_start.discounted_safe.to_numpy()
+        out["spearman_discounted"] = spearman(c, disc)
+        out["spearman_discounted_lo"], out["spearman_discounted_hi"] = bootstrap_corr(
+            c, disc, rng, spearman, n_boot)
+        out["discounted_safe_mean"] = float(disc.mean())
     return out
 
 
