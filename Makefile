@@ -62,12 +62,13 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_guard.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_guard
 	$(VPY) -m studies.ablations --config studies/configs/auv_starts.toml --train-missing --workers 2
-	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing
+	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
 	$(VPY) -m studies.calibration --config studies/configs/calibration_explore.toml
+	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 
 clean-venv:
 	rm -rf $(VENV)
