@@ -100,8 +100,11 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
                                  f"{seed}; it has {sorted(entry)}")
             entry = entry[str(seed)]
         path = Path(entry).expanduser()
-        if not path.exists():
-            msg = f"missing checkpoint for {method} on {env_id}: {str(path)!r} does not exist"
+        unfinished = path.is_dir() and not (path / "policy.npz").exists()
+        if not path.exists() or unfinished:
+            msg = (f"missing checkpoint for {method} on {env_id}: {str(path)!r} "
+                   + ("holds no policy.npz yet (a training still running, or one that "
+                      "stopped early)" if unfinished else "does not exist"))
             if optional:  # produced by another study that has not run yet
                 raise Unavailable(f"{msg} (variant {variant!r} is optional: run the study "
                                   f"that trains it first)")

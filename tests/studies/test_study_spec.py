@@ -86,6 +86,21 @@ def test_optional_variant_skips_a_named_checkpoint_not_trained_yet():
         parse(text.replace("optional = true", 'optional = "yes"'), skip_unavailable=True)
 
 
+def test_optional_variant_skips_a_run_directory_still_training(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{}")  # what a training writes first; no policy yet
+    text = GOOD.replace('["nominal"]', '["nominal", "cac"]') + (
+        '\n[[variants]]\nname = "later"\noptional = true\n'
+        f'[variants.checkpoints.cac]\n"safenav/Nav2D-v0" = "{run}"\n')
+    s = parse(text, skip_unavailable=True)
+    assert [r.method for r in s.runs] == ["nominal"]
+    (_, why), = s.skipped
+    assert "holds no policy.npz yet" in why
+    with pytest.raises(StudyError, match=r"holds no policy\.npz yet"):
+        parse(text)
+
+
 def test_unknown_profile():
     with pytest.raises(StudyError, match="unknown profile 'full'"):
         parse(GOOD, profile="full")
