@@ -126,6 +126,11 @@ class TrainConfig:
     """Environment steps between intermediate checkpoints (with replay data, for resuming)."""
     save_replay: bool = False
     """Also write the replay data (replay.npz) beside the final checkpoint."""
+    policy_snapshot_every: int = 0
+    """Environment steps between snapshots of the deployable policy
+    (``snapshots/policy_<env steps>.npz``, a few hundred KB each; 0: none). They let a
+    study evaluate the policy along training, e.g. how much the final one depends on the
+    update it was taken at."""
 
     def __post_init__(self) -> None:
         def fail(name: str, what: str) -> None:
@@ -152,6 +157,7 @@ class TrainConfig:
             "log_window",
             "torch_threads",
             "checkpoint_every",
+            "policy_snapshot_every",
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
@@ -166,7 +172,8 @@ class TrainConfig:
         ):
             if getattr(self, name) < 1:
                 fail(name, "must be >= 1")
-        for name in ("seed", "learning_starts", "stage2_critic_warmup", "checkpoint_every"):
+        for name in ("seed", "learning_starts", "stage2_critic_warmup", "checkpoint_every",
+                     "policy_snapshot_every"):
             if getattr(self, name) < 0:
                 fail(name, "must be >= 0")
         if not 0.0 < self.stage1_fraction < 1.0:

@@ -503,6 +503,8 @@ class Trainer:
         steps_start, updates_start = self.env_step, self.updates
         every = cfg.checkpoint_every
         next_ckpt = (self.env_step // every + 1) * every if every else math.inf
+        snap = cfg.policy_snapshot_every
+        next_snap = (self.env_step // snap + 1) * snap if snap else math.inf
         rows: list[dict[str, Any]] = []
         phases = cfg.stage_steps()
         ends = np.cumsum([n for _, n in phases])
@@ -534,6 +536,11 @@ class Trainer:
                             coll=f"{st['collision_rate']:.2f}",
                             refresh=False,
                         )
+                    if self.out_dir is not None and self.env_step >= next_snap:
+                        (self.out_dir / "snapshots").mkdir(exist_ok=True)
+                        export_policy(self, self.out_dir / "snapshots"
+                                      / f"policy_{self.env_step:09d}.npz", command=self.command)
+                        next_snap += snap
                     if self.out_dir is not None and self.env_step >= next_ckpt:
                         log_file.flush()
                         save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=True)

@@ -1,5 +1,6 @@
 """The trainer: critic targets at episode ends, Stage-2 do-no-harm, determinism."""
 
+import json
 import math
 
 import numpy as np
@@ -303,3 +304,30 @@ def test_stage1_learns_to_avoid_collisions(tmp_path):
     assert s["collision_rate"] < 0.25
     c = learners.certificate(tmp_path, np.zeros((1, 21), np.float32))
     assert 0.0 < c[0] <= 1.05
+
+
+def test_policy_snapshots_leave_the_run_unchanged_and_load(tmp_path):
+    import gymnasium as gym
+
+    import controllers
+    import safenav  # noqa: F401  (registers the environments)
+
+    kw = dict(env=ENV, method="cac", seed=3, steps=1200, progress=False, learning_starts=300,
+              stage2_critic_warmup=5, updates_per_step=1.0, **SMALL)
+    learners.train(out=tmp_path / "plain", **kw)
+    learners.train(out=tmp_path / "snap", policy_snapshot_every=400, **kw)
+    assert (tmp_path / "plain" / "log.csv").read_bytes() == \
+        (tmp_path / "snap" / "log.csv").read_bytes()  # snapshots touch no state or RNG
+    snaps = sorted((tmp_path / "snap" / "snapshots").glob("policy_*.npz"))
+    steps = [int(p.stem.split("_")[1]) for p in snaps]
+    assert len(snaps) >= 2 and steps == sorted(steps) and steps[-1] <= 1200
+    assert not (tmp_path / "plain" / "snapshots").exists()
+    env = gym.make(ENV)
+    obs, info = env.reset(seed=0)
+    pi = controllers.make("policy", env, checkpoint=snaps[0])
+    pi.reset(seed=0)
+    assert env.action_space.contains(np.asarray(pi.act(obs, info), dtype=np.float32))
+    final = np.load(tmp_path / "snap" / "policy.npz")
+    first = np.load(snaps[0])
+    assert json.loads(str(first["metadata"]))["env_steps"] == steps[0]
+    assert any(not np.array_equal(first[k], final[k]) for k in final.files if k != "metadata")
