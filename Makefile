@@ -63,6 +63,7 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/auv_guard
 	$(VPY) -m studies.ablations --config studies/configs/auv_starts.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_snapshots.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
