@@ -501,10 +501,11 @@ class Trainer:
             )
         t_start = time.perf_counter()
         steps_start, updates_start = self.env_step, self.updates
-        every = cfg.checkpoint_every
-        next_ckpt = (self.env_step // every + 1) * every if every else math.inf
-        snap = cfg.policy_snapshot_every
-        next_snap = (self.env_step // snap + 1) * snap if snap else math.inf
+        def next_multiple(every: int) -> float:  # the next multiple of `every` (0: never)
+            return (self.env_step // every + 1) * every if every else math.inf
+
+        every, snap = cfg.checkpoint_every, cfg.policy_snapshot_every
+        next_ckpt, next_snap = next_multiple(every), next_multiple(snap)
         rows: list[dict[str, Any]] = []
         phases = cfg.stage_steps()
         ends = np.cumsum([n for _, n in phases])

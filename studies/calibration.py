@@ -56,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.stats import rankdata
 
 import safenav
 from studies.runner import add_backend_args, run_study
@@ -151,8 +152,6 @@ def spearman_ceiling(rate: np.ndarray) -> float:
     maximum gives every group the block of ranks that its rate's order implies: the
     score that sorts like ``rate``, ties broken in any order. nan when ``rate`` is constant.
     """
-    from scipy.stats import rankdata
-
     rate = np.asarray(rate, dtype=float)
     return spearman(rankdata(rate, method="ordinal").astype(float), rate)
 
@@ -275,8 +274,7 @@ def stats_table(stats: dict) -> pd.DataFrame:
                 f"[{s['spearman_discounted_lo']:.3f}, {s['spearman_discounted_hi']:.3f}]"}
                if "spearman_discounted" in s else {}),
             "rate reliability": f"{s['rate_reliability']:.3f}",
-            **({"Spearman ceiling": f"{s['spearman_ceiling']:.3f}"}
-               if "spearman_ceiling" in s else {})})
+            "Spearman ceiling": f"{s['spearman_ceiling']:.3f}"})
     return pd.DataFrame(rows)
 
 

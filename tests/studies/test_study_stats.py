@@ -106,7 +106,7 @@ def test_calibration_result_keys_name_non_default_variants():
     s = {"start_states": 4, "rollouts": 8, "safe_rate": 0.5, "certificate_mean": 0.5,
          "spearman": 0.1, "spearman_lo": 0.0, "spearman_hi": 0.2, "pearson": 0.1,
          "pearson_lo": 0.0, "pearson_hi": 0.2, "auroc": 0.6, "auroc_lo": 0.5, "auroc_hi": 0.7,
-         "ece": 0.1, "rate_reliability": 0.9}
+         "ece": 0.1, "rate_reliability": 0.9, "spearman_ceiling": 0.95}
     t = stats_table({"e|cac": s, "e|cac|explore": s})
     assert t.variant.tolist() == ["default", "explore"]
     assert "variant" not in stats_table({"e|cac": s})
