@@ -70,7 +70,11 @@ from typing import Any
 
 import safenav
 
-__all__ = ["RunSpec", "Study", "StudyError", "coerce_env_options", "load_study", "parse_study"]
+__all__ = ["HELD_OUT_SEED_BASE", "RunSpec", "Study", "StudyError", "coerce_env_options",
+           "load_study", "parse_study"]
+
+HELD_OUT_SEED_BASE = 1_000_000
+"""Default first evaluation seed; seeds below it are for validation (tuning, selection)."""
 
 _STUDY_KEYS = {"name", "description", "envs", "methods", "seeds", "episodes", "eval_seed_base",
                "repeats", "record"}
@@ -307,7 +311,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
     methods = _as_list(st["methods"], f"{where} [study].methods")
     seeds = _as_list(st.get("seeds", [0]), f"{where} [study].seeds", int)
     episodes = _int(st.get("episodes", 20), f"{where} [study].episodes", 1)
-    base = _int(st.get("eval_seed_base", 1_000_000), f"{where} [study].eval_seed_base")
+    base = _int(st.get("eval_seed_base", HELD_OUT_SEED_BASE), f"{where} [study].eval_seed_base")
     repeats = _int(st.get("repeats", 1), f"{where} [study].repeats", 1)
     record = _int(st.get("record", 0), f"{where} [study].record")
     for e in envs:

@@ -1,0 +1,232 @@
+"""Choose the deployed policy of a training run among its snapshots, on validation scenes.
+
+    python -m studies.select RUN_DIR [--episodes 200] [--seed-base 10000] [--after STEPS]
+                             [--workers N] [--backend local|ray]
+
+A run trained with ``policy_snapshot_every`` holds ``snapshots/policy_<env steps>.npz``
+beside its final ``policy.npz``. The final policy is not always the best one the run
+produced: on AUV2D a guarded CAC policy can stall (time out in most scenes) at one
+snapshot between two that succeed in 95% of them (``studies/configs/auv_snapshots.toml``).
+This entry point evaluates every candidate (each snapshot taken after ``--after`` env
+steps, by default the end of Stage 1 for the two-stage methods, whose Stage-1 snapshots
+are the safety-only policy; and the final policy) on ``--episodes`` validation scenes, seeds
+``seed_base + i``, and picks, by a rule fixed before any result is seen:
+
+    maximise  success rate - collision rate  (validation);
+    ties: the lower collision rate, then the later snapshot.
+
+Validation seeds must lie below 1,000,000, where the held-out evaluation ranges start
+(:mod:`studies.spec`), so the held-out numbers of the chosen policy stay unbiased; the
+validation score of the winner is optimistic (the best of many noisy estimates) and is not
+a result. Writes, inside the run directory:
+
+- ``selection/`` — the validation study (episodes, resumable like every study) and
+  ``table.{csv,md}`` with one row per candidate and its score;
+- ``policy_selected.npz`` — a copy of the chosen policy (load it with
+  ``controllers.make("policy", env, checkpoint=path)``);
+- ``selected.json`` — the chosen file, its env steps, the rule, its validation row, the
+  command and the candidates' scores.
+
+The environment and its options come from the run's ``config.json``, so each candidate is
+evaluated on the environment it was trained on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import shlex
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from studies.runner import add_backend_args, run_study
+from studies.spec import HELD_OUT_SEED_BASE, StudyError, parse_study
+from studies.store import atomic_write, atomic_write_bytes, atomic_write_text
+from studies.tables import display_table, summarize, to_markdown
+
+__all__ = ["RULE", "candidates", "choose", "select_snapshot", "selection_study_text"]
+
+RULE = "max(success - collision) on validation; ties: lower collision, then later snapshot"
+_SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
+
+
+def _run_config(run_dir: Path) -> dict:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise StudyError(f"{run_dir}: no config.json; pass a training run directory (the "
+                         "`out` of learners.train)")
+    return json.loads(path.read_text())
+
+
+def stage1_steps(run_dir: str | Path) -> int:
+    """Env steps of the run's Stage 1 when a Stage 2 follows it (cac, unrestricted), else 0:
+    a two-stage method's deployed policy is one its Stage 2 trained."""
+    from learners.config import TrainConfig
+
+    phases = TrainConfig.from_dict(_run_config(Path(run_dir))).stage_steps()
+    return phases[0][1] if phases[-1][0] == "stage2" else 0
+
+
+def candidates(run_dir: str | Path, after: int | None = None) -> list[tuple[int, Path]]:
+    """``(env steps, path)`` of every snapshot taken after ``after`` env steps (default:
+    :func:`stage1_steps`), and of the final ``policy.npz`` unless a snapshot was taken at
+    its step count; by env steps."""
+    from controllers.policy import load_policy
+
+    run_dir = Path(run_dir)
+    after = stage1_steps(run_dir) if after is None else int(after)
+    found: dict[int, Path] = {}
+    for p in sorted((run_dir / "snapshots").glob("policy_*.npz")):
+        m = _SNAPSHOT.fullmatch(p.name)
+        if m and int(m.group(1)) > after:
+            found[int(m.group(1))] = p
+    final = run_dir / "policy.npz"
+    if final.is_file():
+        steps = int(load_policy(final)[1].get("env_steps", -1))
+        if steps not in found and steps > after:
+            found[steps] = final
+    if not found:
+        raise StudyError(f"{run_dir}: no policy snapshots after {after} env steps and no "
+                         "final policy.npz; train with policy_snapshot_every > 0 (and let "
+                         "the run finish)")
+    return sorted(found.items())
+
+
+def _toml(value) -> str:
+    """``value`` (a JSON-like config value) as a TOML value."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        return ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml(v)}"
+                                for k, v in value.items()) + " }"
+    raise StudyError(f"cannot write the run's option value {value!r} into a study file")
+
+
+def _label(steps: int) -> str:
+    return f"{steps:09d}"
+
+
+def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
+                         episodes: int, seed_base: int) -> str:
+    """The validation study of ``cands`` as study-file TOML: one variant per candidate."""
+    if episodes < 1:
+        raise StudyError(f"--episodes must be >= 1, got {episodes}")
+    if seed_base < 0 or seed_base + episodes > HELD_OUT_SEED_BASE:
+        raise StudyError(f"validation seeds {seed_base}..{seed_base + episodes - 1} reach into "
+                         f"the held-out range (seeds >= {HELD_OUT_SEED_BASE:,}); choose "
+                         f"--seed-base and --episodes with seed_base + episodes <= "
+                         f"{HELD_OUT_SEED_BASE:,}")
+    cfg = _run_config(Path(run_dir))
+    env_id, method = cfg["env_id"], cfg["method"]
+    lines = ["[study]", 'name = "selection"',
+             f"description = {_toml(f'snapshot selection of {run_dir}')}",
+             f"envs = [{_toml(env_id)}]", f"methods = [{_toml(method)}]",
+             f"episodes = {int(episodes)}", f"eval_seed_base = {int(seed_base)}", ""]
+    lines.append(f"[env_options.{_toml(env_id)}]")
+    for key, value in (cfg.get("env_kwargs") or {}).items():
+        lines.append(f"{json.dumps(key)} = {_toml(value)}")
+    for steps, path in cands:
+        lines += ["", "[[variants]]", f'name = "{_label(steps)}"',
+                  f"checkpoints = {_toml({method: {env_id: str(path)}})}"]
+    return "\n".join(lines) + "\n"
+
+
+def choose(summary: pd.DataFrame) -> pd.Series:
+    """The row of ``summary`` (one per candidate: ``success``, ``collision``, ``steps``)
+    that :data:`RULE` picks."""
+    if summary.empty:
+        raise ValueError("no candidates to choose from")
+    scored = summary.assign(score=summary["success"] - summary["collision"])
+    order = scored.sort_values(["score", "collision", "steps"],
+                               ascending=[False, True, False], kind="mergesort")
+    return order.iloc[0]
+
+
+def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int = 10_000,
+                    after: int | None = None, backend: str = "local", workers: int = 2,
+                    address: str | None = None, progress: bool = True,
+                    command: str | None = None, log=print) -> dict:
+    """Evaluate the candidates of ``run_dir`` on validation scenes and write the choice
+    (module docstring); returns the contents of ``selected.json``."""
+    run_dir = Path(run_dir)
+    cands = candidates(run_dir, after)
+    text = selection_study_text(run_dir, cands, episodes, seed_base)
+    study = parse_study(text, where=f"{run_dir} selection")
+    out = run_dir / "selection"
+    command = command or shlex.join(["python", "-m", "studies.select", str(run_dir)])
+    log(f"selecting among {len(cands)} candidates of {run_dir} ({cands[0][0]:,} to "
+        f"{cands[-1][0]:,} env steps) on {episodes} validation scenes (seeds {seed_base}+)")
+    rows = run_study(study, out, backend=backend, workers=workers, address=address,
+                     progress=progress, command=command, log=log)
+    by = ("env", "method", "variant")
+    summary = summarize(rows, by=by)
+    summary["steps"] = summary["variant"].astype(int)
+    summary["score"] = summary["success"] - summary["collision"]
+    summary = summary.sort_values("steps").reset_index(drop=True)
+    best = choose(summary)
+    path = dict(cands)[int(best["steps"])]
+    with atomic_write(out / "table.csv") as f:
+        summary.to_csv(f, index=False)
+    table = display_table(summary, by=by)
+    table.insert(3, "score", [f"{s:.3f}" for s in summary["score"]])
+    atomic_write_text(out / "table.md", to_markdown(table))
+    atomic_write_bytes(run_dir / "policy_selected.npz", path.read_bytes())
+    record = {
+        "selected": str(path), "env_steps": int(best["steps"]), "rule": RULE,
+        "validation": {"episodes": int(episodes), "seed_base": int(seed_base),
+                       "success": float(best["success"]),
+                       "collision": float(best["collision"]),
+                       "timeout": float(best["timeout"]), "score": float(best["score"])},
+        "candidates": {int(r.steps): round(float(r.score), 6) for r in summary.itertuples()},
+        "command": command,
+    }
+    atomic_write_text(run_dir / "selected.json", json.dumps(record, indent=2) + "\n")
+    log(to_markdown(table))
+    log(f"selected {path} ({int(best['steps']):,} env steps; validation success "
+        f"{best['success']:.3f}, collision {best['collision']:.3f}) -> "
+        f"{run_dir / 'policy_selected.npz'}")
+    return record
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(prog="python -m studies.select",
+                                 description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path, help="a training run directory with snapshots/")
+    ap.add_argument("--episodes", type=int, default=200, help="validation scenes per candidate")
+    ap.add_argument("--seed-base", type=int, default=10_000,
+                    help=f"first validation seed (all must be < {HELD_OUT_SEED_BASE:,})")
+    ap.add_argument("--after", type=int, default=None,
+                    help="only snapshots taken after this many env steps (default: the end "
+                         "of Stage 1 for cac and unrestricted, else 0)")
+    add_backend_args(ap)
+    args = ap.parse_args(argv)
+    if args.out is not None or args.fresh:
+        ap.error("--out and --fresh do not apply: the selection is written inside RUN_DIR "
+                 "(delete RUN_DIR/selection to start over)")
+    command = shlex.join(["python", "-m", "studies.select",
+                          *(argv if argv is not None else sys.argv[1:])])
+    try:
+        return select_snapshot(args.run_dir, episodes=args.episodes, seed_base=args.seed_base,
+                               after=args.after, backend=args.backend, workers=args.workers,
+                               address=args.address, progress=not args.no_progress,
+                               command=command)
+    except StudyError as e:
+        sys.exit(f"error: {e}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""studies.select: choosing the deployed snapshot of a run on validation scenes."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from studies import select
+from studies.spec import HELD_OUT_SEED_BASE, StudyError, parse_study
+
+ENV = "safenav/Nav2D-v0"
+
+
+def test_rule_maximises_success_minus_collision_with_documented_ties():
+    s = pd.DataFrame({
+        "steps": [100, 200, 300, 400, 500],
+        "success": [0.90, 0.95, 0.93, 0.93, 0.10],
+        "collision": [0.02, 0.05, 0.03, 0.01, 0.00],
+    })
+    # scores 0.88, 0.90, 0.90, 0.92, 0.10: 400 wins outright
+    assert select.choose(s)["steps"] == 400
+    # equal scores: the lower collision rate wins (300 over 200) ...
+    assert select.choose(s.drop(index=3))["steps"] == 300
+    # ... then the later snapshot
+    tie = pd.DataFrame({"steps": [100, 200], "success": [0.9, 0.9], "collision": [0.0, 0.0]})
+    assert select.choose(tie)["steps"] == 200
+    with pytest.raises(ValueError, match="no candidates"):
+        select.choose(s.iloc[:0])
+
+
+def test_toml_values_round_trip():
+    value = {"sensor": {"noise_std": 0.1, "beams": 9, "on": True, "name": 'a "b"\\c'},
+             "xs": [1.5, -2.0], "big": float("inf")}
+    doc = tomllib.loads(f"v = {select._toml(value)}\n")
+    assert doc["v"] == value
+    with pytest.raises(StudyError, match="cannot write"):
+        select._toml(None)
+
+
+def _fake_run(tmp_path, env_kwargs):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(
+        {"env_id": ENV, "method": "cac", "env_kwargs": env_kwargs}))
+    return run
+
+
+def test_selection_study_keeps_the_runs_env_options_and_refuses_held_out_seeds(tmp_path):
+    run = _fake_run(tmp_path, {"max_steps": 50})
+    cands = [(100, run / "snapshots" / "policy_000000100.npz"), (200, run / "policy.npz")]
+    text = select.selection_study_text(run, cands, episodes=4, seed_base=10)
+    doc = tomllib.loads(text)
+    assert doc["env_options"][ENV] == {"max_steps": 50}
+    assert [v["name"] for v in doc["variants"]] == ["000000100", "000000200"]
+    assert doc["variants"][1]["checkpoints"] == {"cac": {ENV: str(run / "policy.npz")}}
+    assert doc["study"]["eval_seed_base"] == 10 and doc["study"]["episodes"] == 4
+    with pytest.raises(StudyError, match="held-out range"):
+        select.selection_study_text(run, cands, episodes=10, seed_base=HELD_OUT_SEED_BASE - 5)
+    with pytest.raises(StudyError, match="episodes must be >= 1"):
+        select.selection_study_text(run, cands, episodes=0, seed_base=10)
+    with pytest.raises(StudyError, match="no config\\.json"):
+        select.selection_study_text(tmp_path, cands, episodes=1, seed_base=10)
+    # no snapshots, no final policy: a message that says how to get them
+    with pytest.raises(StudyError, match="policy_snapshot_every"):
+        select.candidates(run)
+
+
+def test_select_snapshot_end_to_end(tmp_path):
+    import gymnasium as gym
+
+    import controllers
+    import learners
+    import safenav  # noqa: F401  (registers the environments)
+
+    run = tmp_path / "run"
+    learners.train(env=ENV, method="cac", seed=0, steps=1200, out=run, progress=False,
+                   stage1_fraction=0.25,
+                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
+                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
+                   env_kwargs={"max_steps": 40}, policy_snapshot_every=400)
+    cands = select.candidates(run, after=0)
+    assert [s for s, _ in cands] == sorted(s for s, _ in cands)
+    assert len(select.candidates(run, after=cands[0][0])) == len(cands) - 1
+    # by default only Stage-2 policies compete (Stage 1: 25% of 1200 steps)
+    assert select.stage1_steps(run) == 300
+    assert [s for s, _ in select.candidates(run)] == [s for s, _ in cands if s > 300]
+    logs: list[str] = []
+    record = select.select_snapshot(run, episodes=3, seed_base=20, after=0, workers=1,
+                                    progress=False, log=logs.append)
+    chosen = dict(cands)[record["env_steps"]]
+    assert record["selected"] == str(chosen)
+    assert (run / "policy_selected.npz").read_bytes() == chosen.read_bytes()
+    assert json.loads((run / "selected.json").read_text()) == json.loads(json.dumps(record))
+    table = pd.read_csv(run / "selection" / "table.csv")
+    assert sorted(table["steps"]) == [s for s, _ in cands]
+    assert (table["episodes"] == 3).all()
+    best = select.choose(table)
+    assert int(best["steps"]) == record["env_steps"]
+    assert record["validation"]["score"] == pytest.approx(best["score"])
+    # the validation episodes ran on the run's own environment options
+    rows = pd.read_csv(run / "selection" / "episodes.csv")
+    assert rows["steps"].max() <= 40 and sorted(set(rows["seed"])) == [20, 21, 22]
+    env = gym.make(ENV, max_steps=40)
+    obs, info = env.reset(seed=0)
+    pi = controllers.make("policy", env, checkpoint=run / "policy_selected.npz")
+    pi.reset(seed=0)
+    assert env.action_space.contains(np.asarray(pi.act(obs, info), dtype=np.float32))
+    # a second call resumes: no episode re-runs, the same choice is written
+    assert any("episodes in" in line for line in logs)
+    logs.clear()
+    again = select.select_snapshot(run, episodes=3, seed_base=20, after=0, workers=1,
+                                   progress=False, log=logs.append)
+    assert again == record
+    assert any("already done" in line for line in logs)
+    assert not any("episodes in" in line for line in logs)
+
+
+def test_parse_of_generated_study_builds_every_candidate(tmp_path):
+    import learners
+
+    run = tmp_path / "run"
+    learners.train(env=ENV, method="cac", seed=1, steps=700, out=run, progress=False,
+                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
+                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
+                   policy_snapshot_every=300)
+    cands = select.candidates(run)
+    study = parse_study(select.selection_study_text(run, cands, 2, 0))
+    assert len(study.runs) == len(cands)
