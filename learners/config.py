@@ -232,6 +232,11 @@ class TrainConfig:
         s1 = round(self.steps * self.stage1_fraction)
         return [("stage1", s1), ("stage2", self.steps - s1)]
 
+    def stage2_start(self) -> int | None:
+        """Env steps at which Stage 2 starts, or None when the method has no Stage 2."""
+        phases = self.stage_steps()
+        return phases[0][1] if phases[-1][0] == "stage2" else None
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["actor_hidden"] = list(self.actor_hidden)

@@ -36,7 +36,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import shlex
 import sys
 from pathlib import Path
@@ -51,7 +50,6 @@ from studies.tables import display_table, summarize, to_markdown
 __all__ = ["RULE", "candidates", "choose", "select_snapshot", "selection_study_text"]
 
 RULE = "max(success - collision) on validation; ties: lower collision, then later snapshot"
-_SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
 
 
 def _run_config(run_dir: Path) -> dict:
@@ -67,33 +65,23 @@ def stage1_steps(run_dir: str | Path) -> int:
     a two-stage method's deployed policy is one its Stage 2 trained."""
     from learners.config import TrainConfig
 
-    phases = TrainConfig.from_dict(_run_config(Path(run_dir))).stage_steps()
-    return phases[0][1] if phases[-1][0] == "stage2" else 0
+    return TrainConfig.from_dict(_run_config(Path(run_dir))).stage2_start() or 0
 
 
 def candidates(run_dir: str | Path, after: int | None = None) -> list[tuple[int, Path]]:
     """``(env steps, path)`` of every snapshot taken after ``after`` env steps (default:
     :func:`stage1_steps`), and of the final ``policy.npz`` unless a snapshot was taken at
     its step count; by env steps."""
-    from controllers.policy import load_policy
+    from learners.averaging import run_policies
 
     run_dir = Path(run_dir)
     after = stage1_steps(run_dir) if after is None else int(after)
-    found: dict[int, Path] = {}
-    for p in sorted((run_dir / "snapshots").glob("policy_*.npz")):
-        m = _SNAPSHOT.fullmatch(p.name)
-        if m and int(m.group(1)) > after:
-            found[int(m.group(1))] = p
-    final = run_dir / "policy.npz"
-    if final.is_file():
-        steps = int(load_policy(final)[1].get("env_steps", -1))
-        if steps not in found and steps > after:
-            found[steps] = final
+    found = [(s, p) for s, p in run_policies(run_dir) if s > after]
     if not found:
         raise StudyError(f"{run_dir}: no policy snapshots after {after} env steps and no "
                          "final policy.npz; train with policy_snapshot_every > 0 (and let "
                          "the run finish)")
-    return sorted(found.items())
+    return found
 
 
 def _toml(value) -> str:
