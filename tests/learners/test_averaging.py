@@ -70,7 +70,7 @@ def test_bad_windows_and_files_are_refused_with_the_fix(run, tmp_path):
         averaging.average_policy(run, last_fraction=0.0)
     with pytest.raises(ValueError, match="at least two"):
         averaging.average_policy(run, last_fraction=0.01)
-    with pytest.raises(FileNotFoundError, match="no config.json"):
+    with pytest.raises(FileNotFoundError, match=r"no config\.json"):
         averaging.average_policy(tmp_path)
     with pytest.raises(SystemExit, match="inside Stage 1"):
         averaging.main([str(run), "--last-fraction", "0.9"])
