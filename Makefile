@@ -69,9 +69,13 @@ results: $(STAMP)
 	$(VPY) -m studies.select "results/auv_budget/policies/AUV2D-v0/guard=0.05+dvl, S2=1.2M, seed 2/cac"
 	$(VPY) -m studies.select "results/auv_select/policies/AUV2D-v0/seed 0/cac"
 	$(VPY) -m studies.select "results/auv_select/policies/AUV2D-v0/seed 1/cac"
-	$(VPY) -m studies.ablations --config studies/configs/auv_selected.toml
+	$(VPY) -m learners.averaging "results/auv_budget/policies/AUV2D-v0/guard=0.05+dvl, S2=1.2M, seed 2/cac"
+	$(VPY) -m learners.averaging "results/auv_select/policies/AUV2D-v0/seed 0/cac"
+	$(VPY) -m learners.averaging "results/auv_select/policies/AUV2D-v0/seed 1/cac"
+	$(VPY) -m studies.ablations --config studies/configs/auv_deploy.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml --train-missing --workers 1
 	$(VPY) -m studies.select "results/auv_fast/policies/AUV2D-v0/1.2M steps, 2 threads/cac"
+	$(VPY) -m learners.averaging "results/auv_fast/policies/AUV2D-v0/1.2M steps, 2 threads/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
