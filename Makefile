@@ -64,7 +64,6 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_starts.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_budget.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_snapshots.toml
-	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_select.toml --train-missing --workers 2
 	$(VPY) -m studies.select "results/auv_budget/policies/AUV2D-v0/guard=0.05+dvl, S2=1.2M, seed 2/cac"
 	$(VPY) -m studies.select "results/auv_select/policies/AUV2D-v0/seed 0/cac"
@@ -74,6 +73,7 @@ results: $(STAMP)
 	$(VPY) -m learners.averaging "results/auv_select/policies/AUV2D-v0/seed 1/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_deploy.toml
 	$(VPY) -m studies.collisions results/auv_deploy
+	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml --train-missing --workers 1
 	$(VPY) -m learners.averaging "results/auv_fast/policies/AUV2D-v0/1.2M steps, 2 threads/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml
