@@ -26,20 +26,21 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers.policy import load_policy
 from learners.config import TrainConfig
 
-__all__ = ["average_policy", "run_policies"]
+__all__ = ["average_policy", "run_config", "run_policies"]
 
 _SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
 
 
-def _read(path: Path) -> tuple[dict[str, np.ndarray], dict]:
-    with np.load(path, allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files if k != "metadata"}
-        meta = json.loads(str(data["metadata"])) if "metadata" in data.files else None
-    if meta is None:
-        raise ValueError(f"{path} has no metadata; not a policy file of learners")
-    return arrays, meta
+def run_config(run_dir: str | Path) -> dict:
+    """The ``config.json`` of a training run directory."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir}: no config.json; pass a training run directory "
+                                "(the `out` of learners.train)")
+    return json.loads(path.read_text())
 
 
 def run_policies(run_dir: str | Path) -> list[tuple[int, Path]]:
@@ -53,7 +54,7 @@ def run_policies(run_dir: str | Path) -> list[tuple[int, Path]]:
             found[int(m.group(1))] = p
     final = run_dir / "policy.npz"
     if final.is_file():
-        steps = int(_read(final)[1].get("env_steps", -1))
+        steps = int(load_policy(final)[1].get("env_steps", -1))
         found.setdefault(steps, final)
     return sorted(found.items())
 
@@ -65,11 +66,7 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
     run_dir = Path(run_dir)
     if not 0.0 < last_fraction <= 1.0:
         raise ValueError(f"last_fraction must be in (0, 1], got {last_fraction}")
-    cfg_path = run_dir / "config.json"
-    if not cfg_path.is_file():
-        raise FileNotFoundError(f"{run_dir}: no config.json; pass a training run directory "
-                                "(the `out` of learners.train)")
-    config = json.loads(cfg_path.read_text())
+    config = run_config(run_dir)
     total = int(config["steps"])
     start = round(total * (1.0 - last_fraction))
     s1 = TrainConfig.from_dict(config).stage2_start() or 0
@@ -82,17 +79,20 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
         raise ValueError(f"{run_dir}: {len(window)} policy file(s) from {start:,} env steps on; "
                          "averaging needs at least two: train with policy_snapshot_every "
                          f"<= {max(1, (total - start) // 2):,} (and let the run finish)")
-    arrays, metas = zip(*(_read(p) for _, p in window), strict=True)
-    keys, ref = set(arrays[-1]), metas[-1]
-    for (_, p), a, m in zip(window, arrays, metas, strict=True):
-        if set(a) != keys or any(a[k].shape != arrays[-1][k].shape for k in keys):
+    layers, metas = zip(*(load_policy(p) for _, p in window), strict=True)
+    shapes, ref = [(w.shape, b.shape) for w, b in layers[-1]], metas[-1]
+    for (_, p), lay, m in zip(window, layers, metas, strict=True):
+        if [(w.shape, b.shape) for w, b in lay] != shapes:
             raise ValueError(f"{p}: its layers differ from {window[-1][1]}'s; snapshots of one "
                              "run must share an architecture")
-        for field in ("env_id", "observation_space", "action_space", "n_layers"):
+        for field in ("env_id", "observation_space", "action_space"):
             if m.get(field) != ref.get(field):
                 raise ValueError(f"{p}: {field} differs from {window[-1][1]}'s")
-    averaged = {k: np.mean([a[k].astype(np.float64) for a in arrays], axis=0)
-                .astype(arrays[-1][k].dtype) for k in sorted(keys)}
+    averaged = {}
+    for i in range(len(shapes)):
+        for j, name in enumerate(("weight", "bias")):
+            averaged[f"layer{i}_{name}"] = np.mean(
+                [lay[i][j].astype(np.float64) for lay in layers], axis=0).astype(np.float32)
     meta = dict(ref)
     meta["averaged"] = {"last_fraction": float(last_fraction),
                         "env_steps": [int(s) for s, _ in window],
@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> Path:
         path = average_policy(args.run_dir, args.last_fraction, args.out, command=command)
     except (ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {e}")
-    meta = _read(path)[1]["averaged"]
+    meta = load_policy(path)[1]["averaged"]
     steps = meta["env_steps"]
     print(f"averaged {len(steps)} policies ({steps[0]:,} to {steps[-1]:,} env steps) -> {path}")
     return path

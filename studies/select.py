@@ -53,11 +53,12 @@ RULE = "max(success - collision) on validation; ties: lower collision, then late
 
 
 def _run_config(run_dir: Path) -> dict:
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise StudyError(f"{run_dir}: no config.json; pass a training run directory (the "
-                         "`out` of learners.train)")
-    return json.loads(path.read_text())
+    from learners.averaging import run_config
+
+    try:
+        return run_config(run_dir)
+    except FileNotFoundError as e:
+        raise StudyError(str(e)) from None
 
 
 def stage1_steps(run_dir: str | Path) -> int:
@@ -104,10 +105,6 @@ def _toml(value) -> str:
     raise StudyError(f"cannot write the run's option value {value!r} into a study file")
 
 
-def _label(steps: int) -> str:
-    return f"{steps:09d}"
-
-
 def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
                          episodes: int, seed_base: int) -> str:
     """The validation study of ``cands`` as study-file TOML: one variant per candidate."""
@@ -128,9 +125,13 @@ def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
     for key, value in (cfg.get("env_kwargs") or {}).items():
         lines.append(f"{json.dumps(key)} = {_toml(value)}")
     for steps, path in cands:
-        lines += ["", "[[variants]]", f'name = "{_label(steps)}"',
+        lines += ["", "[[variants]]", f'name = "{steps:09d}"',
                   f"checkpoints = {_toml({method: {env_id: str(path)}})}"]
     return "\n".join(lines) + "\n"
+
+
+def _score(summary: pd.DataFrame) -> pd.Series:
+    return summary["success"] - summary["collision"]
 
 
 def choose(summary: pd.DataFrame) -> pd.Series:
@@ -138,7 +139,7 @@ def choose(summary: pd.DataFrame) -> pd.Series:
     that :data:`RULE` picks."""
     if summary.empty:
         raise ValueError("no candidates to choose from")
-    scored = summary.assign(score=summary["success"] - summary["collision"])
+    scored = summary.assign(score=_score(summary))
     order = scored.sort_values(["score", "collision", "steps"],
                                ascending=[False, True, False], kind="mergesort")
     return order.iloc[0]
@@ -163,7 +164,7 @@ def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int 
     by = ("env", "method", "variant")
     summary = summarize(rows, by=by)
     summary["steps"] = summary["variant"].astype(int)
-    summary["score"] = summary["success"] - summary["collision"]
+    summary["score"] = _score(summary)
     summary = summary.sort_values("steps").reset_index(drop=True)
     best = choose(summary)
     path = dict(cands)[int(best["steps"])]
