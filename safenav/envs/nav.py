@@ -4,7 +4,9 @@ Observation (all in [-1, 1], float32): ``n_beams`` ranges divided by the sensor'
 maximum range; goal distance divided by the workspace diagonal; sine and cosine of the
 goal bearing in the body frame; then velocity features — for the unicycle the previous
 normalised action, for the AUV surge, sway and yaw rate relative to the water divided by
-their scales (``NavEnvConfig.velocity_obs`` adds or substitutes the velocity over ground).
+their scales (``NavEnvConfig.velocity_obs`` adds or substitutes the velocity over ground);
+with ``NavEnvConfig.sonar_memory > 0``, last, ``memory_sectors`` remembered ranges all
+around the robot (see that option).
 
 Action: a normalised Box ``[-1, 1]^2`` mapped affinely onto the model's input bounds
 (finite out-of-range actions are clipped; NaN or inf raise ``ValueError``).
@@ -84,6 +86,20 @@ class NavEnvConfig(EnvConfig):
     in training: the other episodes keep the generator's start)."""
     start_speed: float = 0.0
     """AUV only: initial surge speed uniform in ``[0, start_speed]`` m/s (default: at rest)."""
+    sonar_memory: int = 0
+    """Sonar memory, in steps (0, the default: off). When positive, the range finder's
+    returns of the last ``sonar_memory`` observations (the current one included) are kept
+    as points in the world frame and the observation gains ``memory_sectors`` features:
+    for each equal body-frame sector around the robot (sector ``k`` spans bearings
+    ``[-pi + k w, -pi + (k + 1) w)``, ``w = 2 pi / memory_sectors``), the distance from
+    the robot's centre to the nearest remembered return, divided by the sensor's maximum
+    range (1: nothing remembered there). A reading counts as a return when it is shorter
+    than ``max_range - 3 noise_std``. The memory starts empty with each episode and after
+    :meth:`NavSim.set_state`. It lets a forward-looking sonar's policy know what it has
+    turned or backed away from; it assumes the vehicle knows its own displacement and
+    heading change over the window (dead reckoning), which the simulation gives exactly."""
+    memory_sectors: int = 8
+    """Number of body-frame sectors of the sonar memory features (with ``sonar_memory``)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -111,6 +127,13 @@ class NavEnvConfig(EnvConfig):
         if self.robot == "unicycle" and self.velocity_obs != "water":
             raise ValueError("velocity_obs applies to robot='auv' only (the unicycle observes "
                              "its previous action); leave it 'water'")
+        for name in ("sonar_memory", "memory_sectors"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        if self.memory_sectors < 1:
+            raise ValueError(f"memory_sectors must be >= 1, got {self.memory_sectors}")
         if self.robot == "unicycle" and self.start_speed > 0:
             raise ValueError("start_speed applies to robot='auv' only (the unicycle has no "
                              "velocity state); set it to 0")
@@ -146,7 +169,11 @@ class NavSim(BatchSim):
         self.diagonal = float(np.hypot(xmax - xmin, ymax - ymin))
         self.n_vel = m if config.robot == "unicycle" else (5 if config.velocity_obs == "both"
                                                             else 3)
-        dim = config.sensor.n_beams + 3 + self.n_vel
+        k, b = config.sonar_memory, config.sensor.n_beams
+        self.memory_points = np.zeros((n, k, b, 2))   # world-frame returns, newest first
+        self.memory_valid = np.zeros((n, k, b), dtype=bool)
+        self._beam_angles = config.sensor.angles()
+        dim = b + 3 + self.n_vel + (config.memory_sectors if k else 0)
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (dim,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (m,), dtype=np.float32)
         self._ctrl_mid = 0.5 * (self.base_model.u_high + self.base_model.u_low)
@@ -180,6 +207,7 @@ class NavSim(BatchSim):
             if cfg.start_speed > 0:
                 self.states[i, 3] = rng.uniform(0.0, cfg.start_speed)
             self.last_action[i] = 0.0
+            self.memory_valid[i] = False
             if cfg.current_max > 0:
                 speed = rng.uniform(0.0, cfg.current_max)
                 angle = rng.uniform(-np.pi, np.pi)
@@ -209,6 +237,7 @@ class NavSim(BatchSim):
     def set_state(self, i: int, state: np.ndarray) -> None:
         self.states[i] = state
         self.last_action[i] = 0.0
+        self.memory_valid[i] = False
         self._update_geometry(np.array([i]))
 
     def observe(self, rng, rows=None) -> np.ndarray:
@@ -234,10 +263,36 @@ class NavSim(BatchSim):
                 ground = ground / scale[:2]
                 vel = (np.concatenate([ground, vel[:, 2:]], axis=1)
                        if cfg.velocity_obs == "ground" else np.concatenate([vel, ground], axis=1))
-        obs = np.concatenate(
-            [ranges / cfg.sensor.max_range, (self.l[sel] / self.diagonal)[:, None],
-             np.sin(bearing)[:, None], np.cos(bearing)[:, None], vel], axis=1)
+        parts = [ranges / cfg.sensor.max_range, (self.l[sel] / self.diagonal)[:, None],
+                 np.sin(bearing)[:, None], np.cos(bearing)[:, None], vel]
+        if cfg.sonar_memory:
+            parts.append(self._remember(st, ranges, sel))
+        obs = np.concatenate(parts, axis=1)
         return np.clip(obs, -1.0, 1.0).astype(np.float32)
+
+    def _remember(self, st: np.ndarray, ranges: np.ndarray, sel) -> np.ndarray:
+        """Push this scan's returns into the rows' memory; the sector features (config)."""
+        cfg: NavEnvConfig = self.config
+        sensor, n_sec = cfg.sensor, cfg.memory_sectors
+        world = st[:, 2:3] + self._beam_angles                       # (m, beams)
+        points = st[:, None, :2] + ranges[..., None] * np.stack(
+            [np.cos(world), np.sin(world)], axis=-1)
+        pts, ok = self.memory_points[sel], self.memory_valid[sel]   # copies when sel is rows
+        pts[:, 1:], ok[:, 1:] = pts[:, :-1].copy(), ok[:, :-1].copy()
+        pts[:, 0], ok[:, 0] = points, ranges < sensor.max_range - 3.0 * sensor.noise_std
+        self.memory_points[sel], self.memory_valid[sel] = pts, ok
+        m, b = ranges.shape
+        rel = pts.reshape(m, -1, 2) - st[:, None, :2]
+        dist = np.hypot(rel[..., 0], rel[..., 1])
+        bearing = np.arctan2(rel[..., 1], rel[..., 0]) - st[:, 2:3]
+        # The current scan's returns lie on the beams: their range and bearing are known
+        # exactly (a beam on a sector boundary must not change sides with rounding).
+        dist[:, :b], bearing[:, :b] = ranges, self._beam_angles
+        dist = np.where(ok.reshape(m, -1), dist, np.inf)
+        sector = (np.floor((bearing / (2.0 * np.pi) + 0.5) % 1.0 * n_sec).astype(int)
+                  .clip(0, n_sec - 1))
+        nearest = np.where(sector[..., None] == np.arange(n_sec), dist[..., None], np.inf)
+        return np.minimum(nearest.min(axis=1), sensor.max_range) / sensor.max_range
 
     # -- what a single environment publishes -----------------------------------------
     def _publish(self, kind: str, i: int, build):

@@ -121,10 +121,12 @@ def test_cartpole_success_is_graded_at_the_time_limit():
     assert df.outcome[0] == "success" and df.steps[0] == 400
 
 
-@pytest.mark.parametrize("env_id", IDS)
-def test_vector_rows_reproduce_single_env(env_id):
+@pytest.mark.parametrize("env_id,extra", [(e, {}) for e in IDS] + [
+    ("safenav/Nav2D-v0", {"sonar_memory": 10}), ("safenav/AUV2D-v0", {"sonar_memory": 10})])
+def test_vector_rows_reproduce_single_env(env_id, extra):
     kw = {"sensor": safenav.env_class(env_id).default_config.sensor.__class__(
         9, np.pi, 8.0, 0.0)} if env_id == "safenav/AUV2D-v0" else {}
+    kw.update(extra)
     n = 3
     vec = safenav.make_vec(env_id, n, max_steps=25, **kw)
     obs_v, _ = vec.reset(seed=10)
@@ -274,3 +276,61 @@ def test_auv_velocity_obs_measures_water_and_ground_velocity():
         gym.make("safenav/AUV2D-v0", velocity_obs="dvl")
     with pytest.raises(ValueError, match="velocity_obs applies to robot='auv' only"):
         gym.make("safenav/Nav2D-v0", velocity_obs="ground")
+
+
+def _one_obstacle_auv(**options):
+    """A noise-free AUV2D row with one obstacle of radius 1 m centred at (13, 10)."""
+    sensor = safenav.env_class("safenav/AUV2D-v0").default_config.sensor.__class__(
+        9, np.pi, 8.0, 0.0)
+    env = gym.make("safenav/AUV2D-v0", sensor=sensor, **options)
+    env.reset(seed=0)
+    sim = env.unwrapped.sim
+    sim.circles[0] = 0.0
+    sim.circles[0, 0] = (13.0, 10.0, 1.0)
+    sim.mask[0] = False
+    sim.mask[0, 0] = True
+    return env, sim
+
+
+def test_sonar_memory_remembers_returns_behind_the_robot():
+    """Facing the obstacle from 3 m, only the centre beam returns (2 m); after turning away
+    by pi - 0.3 rad the sonar sees nothing, and the memory puts that return in sector 0
+    (bearing -pi + 0.3) for exactly sonar_memory observations."""
+    env, sim = _one_obstacle_auv(velocity_obs="both", sonar_memory=4)
+    assert env.observation_space.shape == (17 + 8,)
+    sim.set_state(0, np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.0]))
+    obs = sim.observe(None)[0]
+    assert np.sum(obs[:9] < 1.0) == 1 and obs[4] == pytest.approx(2.0 / 8.0)
+    np.testing.assert_allclose(obs[-8:], [1, 1, 1, 1, 0.25, 1, 1, 1], atol=1e-6)
+    sim.states[0, 2] = np.pi - 0.3       # turn without clearing the memory
+    for _ in range(3):
+        obs = sim.observe(None)[0]
+        np.testing.assert_array_equal(obs[:9], np.ones(9))
+        np.testing.assert_allclose(obs[-8:], [0.25, 1, 1, 1, 1, 1, 1, 1], atol=1e-6)
+    obs = sim.observe(None)[0]          # the 2-m return is now 4 observations old: forgotten
+    np.testing.assert_array_equal(obs[-8:], np.ones(8))
+    np.testing.assert_array_equal(obs[:17], env.unwrapped.sim.observe(None)[0][:17])
+
+
+def test_sonar_memory_is_cleared_by_set_state_and_reset():
+    env, sim = _one_obstacle_auv(sonar_memory=30, memory_sectors=4)
+    assert env.observation_space.shape == (15 + 4,)
+    sim.set_state(0, np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.0]))
+    assert sim.observe(None)[0][-4:].min() == pytest.approx(0.25)
+    sim.set_state(0, np.array([10.0, 10.0, np.pi, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(sim.observe(None)[0][-4:], np.ones(4))
+    sim.set_state(0, np.array([10.0, 10.0, 0.0, 0.0, 0.0, 0.0]))
+    sim.observe(None)
+    assert sim.memory_valid[0].any()
+    env.reset(seed=1)
+    assert sim.memory_valid[0].sum() == sim.memory_valid[0, 0].sum()  # only the new scan
+
+
+def test_sonar_memory_options_are_validated():
+    assert gym.make("safenav/AUV2D-v0").observation_space.shape == (15,)  # off by default
+    assert gym.make("safenav/Nav2D-v0", sonar_memory=5).observation_space.shape == (21 + 8,)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="sonar_memory must be a non-negative integer"):
+            gym.make("safenav/AUV2D-v0", sonar_memory=bad)
+    with pytest.raises(ValueError, match="memory_sectors must be >= 1"):
+        gym.make("safenav/AUV2D-v0", sonar_memory=5, memory_sectors=0)
