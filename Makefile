@@ -76,7 +76,6 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_memory.toml --train-missing --workers 2
 	$(VPY) -m learners.averaging "results/auv_memory/policies/AUV2D-v0/seed 0/cac"
 	$(VPY) -m learners.averaging "results/auv_memory/policies/AUV2D-v0/seed 1/cac"
-	$(VPY) -m learners.averaging "results/auv_memory/policies/AUV2D-v0/seed 2/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_memory.toml
 	$(VPY) -m studies.collisions results/auv_memory
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
