@@ -124,7 +124,9 @@ def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2) ->
         raise ValueError(f"no recipe for {missing}; recipes: {sorted(RECIPES)}")
     if jobs <= 1:
         return [_train_one(j) for j in todo]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
+    from learners.training import exit_with_parent
+
+    with ProcessPoolExecutor(max_workers=jobs, initializer=exit_with_parent) as pool:
         return list(pool.map(_train_one, todo))
 
 

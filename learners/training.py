@@ -26,7 +26,7 @@ from typing import Any
 from learners.config import TrainConfig
 from learners.trainer import Trainer
 
-__all__ = ["build_parser", "main", "train"]
+__all__ = ["build_parser", "exit_with_parent", "main", "train"]
 
 _ALIASES = {"env_id": "env"}
 
@@ -77,6 +77,31 @@ def train(
     if out is None:
         summary["log"] = trainer.log_rows
     return summary
+
+
+def exit_with_parent() -> None:
+    """Make this pool worker exit as soon as the process that started it is gone.
+
+    Use as the ``initializer`` of a process pool that trains. Killing a parent (SIGKILL, or
+    SIGTERM with no clean-up) does not stop its pool workers: a training worker would go
+    on for an hour writing snapshots and ``policy.npz`` into its run directory, possibly
+    one that a new launch is using. A daemon thread waits on the parent's sentinel and
+    ends the worker (``os._exit``) when it closes. No-op in a process without a
+    multiprocessing parent.
+    """
+    import multiprocessing
+    import os
+    import threading
+
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        parent.join()
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _field_type(f: dataclasses.Field) -> Any:

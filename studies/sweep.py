@@ -107,7 +107,10 @@ def run_trainings(jobs: list[dict], workers: int = 1, log=print) -> None:
     import multiprocessing as mp
 
     failed = []
-    with cf.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn")) as ex:
+    from learners.training import exit_with_parent
+
+    with cf.ProcessPoolExecutor(min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                initializer=exit_with_parent) as ex:
         futures = {ex.submit(_train_one, job): job for job in jobs}
         for fut in cf.as_completed(futures):
             job = futures[fut]
