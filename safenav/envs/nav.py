@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from numbers import Integral
 from typing import ClassVar
 
 import gymnasium as gym
@@ -129,7 +130,7 @@ class NavEnvConfig(EnvConfig):
                              "its previous action); leave it 'water'")
         for name in ("sonar_memory", "memory_sectors"):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 0:
+            if isinstance(value, bool) or not isinstance(value, Integral) or value < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
             object.__setattr__(self, name, int(value))
         if self.memory_sectors < 1:

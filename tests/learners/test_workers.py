@@ -4,6 +4,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -55,4 +56,4 @@ def test_pool_worker_exits_when_its_parent_is_killed(method):
 
 def test_exit_with_parent_is_a_no_op_in_the_main_process():
     exit_with_parent()  # no multiprocessing parent: returns, starts nothing
-    assert all(t.name != "exit-with-parent" for t in __import__("threading").enumerate())
+    assert all(t.name != "exit-with-parent" for t in threading.enumerate())
