@@ -78,6 +78,11 @@ results: $(STAMP)
 	$(VPY) -m learners.averaging "results/auv_memory/policies/AUV2D-v0/seed 1/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_memory.toml
 	$(VPY) -m studies.collisions results/auv_memory
+	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml --train-missing --workers 2
+	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 0/cac"
+	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 1/cac"
+	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml
+	$(VPY) -m studies.collisions results/auv_explore
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml --train-missing --workers 1
 	$(VPY) -m learners.averaging "results/auv_fast/policies/AUV2D-v0/1.2M steps, 2 threads/cac"
