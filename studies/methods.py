@@ -78,9 +78,19 @@ def _require_controller(name: str) -> None:
                           f"yet")
 
 
+# The files of a run directory that evaluation reads: the deployed policy and the
+# checkpoint the safety critic comes from (studies.calibration). Logs, snapshots and what
+# learners.averaging or studies.select write next to them do not change a run's rows.
+_EVALUATED_FILES = ("policy.npz", "checkpoint.pt")
+
+
 def _sha256(path: Path) -> str:
+    """Fingerprint of a checkpoint: the file, or a run directory's evaluated files."""
     h = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    if path.is_dir():
+        files = [path / name for name in _EVALUATED_FILES if (path / name).is_file()]
+    else:
+        files = [path]
     for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())

@@ -4,6 +4,7 @@ study end to end, on a tiny checkpoint trained in seconds."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -53,6 +54,31 @@ def test_learned_and_shielded_rows(tiny_checkpoint, tmp_path):
     assert (shielded.outcome != "collision").all()  # the CBF-QP shield keeps it safe
     assert (shielded.cbf_violations == 0).all()
     assert (rows[rows.method == "cac"].interventions == 0).all()
+
+
+def test_run_directory_fingerprint_covers_the_evaluated_files_only(tiny_checkpoint, tmp_path):
+    # Averaging or selecting a run's snapshots writes next to its policy.npz: the rows
+    # already evaluated from the run directory must stay valid (their run hash unchanged),
+    # while a changed policy or critic checkpoint must invalidate them.
+    run = tmp_path / "run"
+    shutil.copytree(tiny_checkpoint, run)
+
+    def run_hash():
+        return parse_study(_study(run, ["cac"])).runs[0].run_hash
+
+    before = run_hash()
+    (run / "policy_averaged.npz").write_bytes((run / "policy.npz").read_bytes())
+    (run / "selection").mkdir()
+    (run / "selection" / "table.md").write_text("| x |\n")
+    with (run / "log.csv").open("a") as f:
+        f.write("appended\n")
+    assert run_hash() == before
+    for name in ("policy.npz", "checkpoint.pt"):
+        original = (run / name).read_bytes()
+        (run / name).write_bytes(original + b"\0")
+        assert run_hash() != before, name
+        (run / name).write_bytes(original)
+    assert run_hash() == before
 
 
 def test_checkpoint_for_wrong_seed_is_an_error(tiny_checkpoint):
