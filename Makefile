@@ -81,6 +81,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml --train-missing --workers 2
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 0/cac"
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 1/cac"
+	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 2/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml
 	$(VPY) -m studies.collisions results/auv_explore
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
