@@ -53,6 +53,11 @@ class TrainConfig:
     """Registered gymnasium id of the environment."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Options passed to the environment (e.g. max_steps, alpha0); the reward option is ignored."""
+    eval_env_kwargs: dict[str, Any] | None = None
+    """The options the trained policy is evaluated with, where they differ from
+    ``env_kwargs`` (a study's training-only options, e.g. exploring starts, are in
+    ``env_kwargs`` only); None: the same as ``env_kwargs``. Training ignores it;
+    ``studies.select`` validates the run's snapshots on this environment."""
     method: str = "cac"
     """One of cac, safety_only, goal_only, balanced, unrestricted."""
     seed: int = 0
@@ -144,6 +149,10 @@ class TrainConfig:
         # accepts too), so that the config, the checkpoint (loaded with weights_only=True)
         # and policy.npz's JSON metadata can all hold it.
         object.__setattr__(self, "env_kwargs", _plain(self.env_kwargs))
+        if self.eval_env_kwargs is not None:
+            if not isinstance(self.eval_env_kwargs, dict):
+                fail("eval_env_kwargs", "must be None or a dict of environment options")
+            object.__setattr__(self, "eval_env_kwargs", _plain(self.eval_env_kwargs))
         if self.method not in METHODS:
             fail("method", f"must be one of {METHODS}")
         for name in (

@@ -27,8 +27,11 @@ a result. Writes, inside the run directory:
 - ``selected.json`` — the chosen file, its env steps, the rule, its validation row, the
   command and the candidates' scores.
 
-The environment and its options come from the run's ``config.json``, so each candidate is
-evaluated on the environment it was trained on.
+The environment and its options come from the run's ``config.json``: its
+``eval_env_kwargs`` where the run was trained with training-only options (a study's
+``train.env_options``, e.g. exploring starts), else its ``env_kwargs``, so each candidate is
+validated on the environment it is deployed on; ``--env-options`` replaces them (a JSON
+object), e.g. for a run whose config predates ``eval_env_kwargs``.
 """
 
 from __future__ import annotations
@@ -106,8 +109,12 @@ def _toml(value) -> str:
 
 
 def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
-                         episodes: int, seed_base: int) -> str:
-    """The validation study of ``cands`` as study-file TOML: one variant per candidate."""
+                         episodes: int, seed_base: int,
+                         env_options: dict | None = None) -> str:
+    """The validation study of ``cands`` as study-file TOML: one variant per candidate.
+
+    ``env_options`` (default: the run's evaluation options, module docstring) are the
+    environment's options."""
     if episodes < 1:
         raise StudyError(f"--episodes must be >= 1, got {episodes}")
     if seed_base < 0 or seed_base + episodes > HELD_OUT_SEED_BASE:
@@ -122,7 +129,11 @@ def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
              f"envs = [{_toml(env_id)}]", f"methods = [{_toml(method)}]",
              f"episodes = {int(episodes)}", f"eval_seed_base = {int(seed_base)}", ""]
     lines.append(f"[env_options.{_toml(env_id)}]")
-    for key, value in (cfg.get("env_kwargs") or {}).items():
+    if env_options is None:
+        env_options = cfg.get("eval_env_kwargs")
+        if env_options is None:
+            env_options = cfg.get("env_kwargs") or {}
+    for key, value in env_options.items():
         lines.append(f"{json.dumps(key)} = {_toml(value)}")
     for steps, path in cands:
         lines += ["", "[[variants]]", f'name = "{steps:09d}"',
@@ -148,12 +159,13 @@ def choose(summary: pd.DataFrame) -> pd.Series:
 def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int = 10_000,
                     after: int | None = None, backend: str = "local", workers: int = 2,
                     address: str | None = None, progress: bool = True,
-                    command: str | None = None, log=print) -> dict:
+                    command: str | None = None, env_options: dict | None = None,
+                    log=print) -> dict:
     """Evaluate the candidates of ``run_dir`` on validation scenes and write the choice
     (module docstring); returns the contents of ``selected.json``."""
     run_dir = Path(run_dir)
     cands = candidates(run_dir, after)
-    text = selection_study_text(run_dir, cands, episodes, seed_base)
+    text = selection_study_text(run_dir, cands, episodes, seed_base, env_options)
     study = parse_study(text, where=f"{run_dir} selection")
     out = run_dir / "selection"
     command = command or shlex.join(["python", "-m", "studies.select", str(run_dir)])
@@ -201,8 +213,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--after", type=int, default=None,
                     help="only snapshots taken after this many env steps (default: the end "
                          "of Stage 1 for cac and unrestricted, else 0)")
+    ap.add_argument("--env-options", type=json.loads, default=None, metavar="JSON",
+                    help="the environment's options as a JSON object (default: the run's "
+                         "eval_env_kwargs, else its env_kwargs)")
     add_backend_args(ap)
     args = ap.parse_args(argv)
+    if args.env_options is not None and not isinstance(args.env_options, dict):
+        ap.error(f"--env-options must be a JSON object, got {args.env_options!r}")
     if args.out is not None or args.fresh:
         ap.error("--out and --fresh do not apply: the selection is written inside RUN_DIR "
                  "(delete RUN_DIR/selection to start over)")
@@ -212,7 +229,7 @@ def main(argv: list[str] | None = None) -> dict:
         return select_snapshot(args.run_dir, episodes=args.episodes, seed_base=args.seed_base,
                                after=args.after, backend=args.backend, workers=args.workers,
                                address=args.address, progress=not args.no_progress,
-                               command=command)
+                               command=command, env_options=args.env_options)
     except StudyError as e:
         sys.exit(f"error: {e}")
 

@@ -85,8 +85,10 @@ def train_missing(study: Study, out: Path, log=print, workers: int = 1) -> None:
         # The policy is trained on the variant's environment (e.g. its alpha0), plus the
         # training-only options of its `train.env_options` (e.g. exploring starts).
         train_only = cfg.pop("env_options", {})
-        env_opts = coerce_env_options(
-            env_id, _deep_merge(variant_env_options(study, variant, env_id), train_only))
+        eval_opts = variant_env_options(study, variant, env_id)
+        env_opts = coerce_env_options(env_id, _deep_merge(eval_opts, train_only))
+        if train_only:  # recorded for studies.select, which validates on the eval env
+            cfg["eval_env_kwargs"] = coerce_env_options(env_id, eval_opts)
         log(f"training {method} on {env_id} for variant {variant} (seed {seed}, {steps} "
             f"env steps, {cfg or 'defaults'}"
             + (f", training-only env options {train_only}" if train_only else "")

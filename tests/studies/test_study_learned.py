@@ -185,6 +185,9 @@ train = {{ env_options = {{ approach_start = [0.0, 0.5] }} }}
     explore = json.loads((out / "policies" / "Nav2D-v0" / "explore" / "cac" /
                           "config.json").read_text())
     assert explore["env_kwargs"]["approach_start"] == [0.0, 0.5]
+    # ... and the run records the evaluation's options, which studies.select validates on
+    assert explore["eval_env_kwargs"] == {"max_steps": 40}
+    assert seeded.get("eval_env_kwargs") is None  # no training-only options: env_kwargs
     resolved = json.loads((out / "resolved.json").read_text())
     assert "approach_start" not in json.dumps(
         [r for r in resolved["study"]["runs"] if r["variant"] == "explore"])

@@ -69,6 +69,22 @@ def test_selection_study_keeps_the_runs_env_options_and_refuses_held_out_seeds(t
         select.candidates(run)
 
 
+def test_selection_validates_on_the_evaluation_env_not_the_training_only_options(tmp_path):
+    # A run trained from exploring starts records the evaluation's options apart: the
+    # snapshots are validated on those (the held-out scenes' starts), not on the starts
+    # they were trained from.
+    run = _fake_run(tmp_path, {"max_steps": 50, "approach_start": [0.0, 0.5]})
+    cfg = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**cfg, "eval_env_kwargs": {"max_steps": 50}}))
+    cands = [(200, run / "policy.npz")]
+    doc = tomllib.loads(select.selection_study_text(run, cands, episodes=2, seed_base=10))
+    assert doc["env_options"][ENV] == {"max_steps": 50}
+    doc = tomllib.loads(select.selection_study_text(run, cands, 2, 10, {"max_steps": 70}))
+    assert doc["env_options"][ENV] == {"max_steps": 70}  # --env-options replaces them
+    with pytest.raises(SystemExit):
+        select.main([str(run), "--env-options", "[1, 2]"])
+
+
 def test_select_snapshot_end_to_end(tmp_path):
     import gymnasium as gym
 
