@@ -29,7 +29,7 @@ import numpy as np
 from controllers.policy import load_policy
 from learners.config import TrainConfig
 
-__all__ = ["average_policy", "run_config", "run_policies"]
+__all__ = ["average_policy", "averaging_window", "run_config", "run_policies"]
 
 _SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
 
@@ -59,10 +59,10 @@ def run_policies(run_dir: str | Path) -> list[tuple[int, Path]]:
     return sorted(found.items())
 
 
-def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
-                   out: str | Path | None = None, command: str | None = None) -> Path:
-    """Average the policies of the last ``last_fraction`` of ``run_dir``'s env steps
-    (module docstring); returns the written file."""
+def averaging_window(run_dir: str | Path, last_fraction: float = 0.25) -> list[tuple[int, Path]]:
+    """``(env steps, path)`` of the policies :func:`average_policy` averages: those of the
+    last ``last_fraction`` of ``run_dir``'s env steps (at least two, inside Stage 2 for a
+    two-stage method)."""
     run_dir = Path(run_dir)
     if not 0.0 < last_fraction <= 1.0:
         raise ValueError(f"last_fraction must be in (0, 1], got {last_fraction}")
@@ -79,6 +79,15 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
         raise ValueError(f"{run_dir}: {len(window)} policy file(s) from {start:,} env steps on; "
                          "averaging needs at least two: train with policy_snapshot_every "
                          f"<= {max(1, (total - start) // 2):,} (and let the run finish)")
+    return window
+
+
+def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
+                   out: str | Path | None = None, command: str | None = None) -> Path:
+    """Average the policies of the last ``last_fraction`` of ``run_dir``'s env steps
+    (module docstring); returns the written file."""
+    run_dir = Path(run_dir)
+    window = averaging_window(run_dir, last_fraction)
     layers, metas = zip(*(load_policy(p) for _, p in window), strict=True)
     shapes, ref = [(w.shape, b.shape) for w, b in layers[-1]], metas[-1]
     for (_, p), lay, m in zip(window, layers, metas, strict=True):

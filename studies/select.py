@@ -1,6 +1,7 @@
 """Choose the deployed policy of a training run among its snapshots, on validation scenes.
 
     python -m studies.select RUN_DIR [--episodes 200] [--seed-base 10000] [--after STEPS]
+                             [--with-average [--last-fraction 0.25]]
                              [--workers N] [--backend local|ray]
 
 A run trained with ``policy_snapshot_every`` holds ``snapshots/policy_<env steps>.npz``
@@ -27,6 +28,15 @@ a result. Writes, inside the run directory:
 - ``selected.json`` — the chosen file, its env steps, the rule, its validation row, the
   command and the candidates' scores.
 
+With ``--with-average`` the candidates are instead the policies of the averaging window
+(:func:`learners.averaging.averaging_window`, the last ``--last-fraction`` of the run's
+env steps) and their average (``policy_averaged.npz``, written as ``learners.averaging``
+writes it when absent): the average, a fixed function of the run, is kept unless a
+validation scene set shows a window policy doing better; the rule is the same, with the
+average winning ties of score and collision. This mode writes ``validation/``,
+``policy_validated.npz`` and ``validated.json`` instead, so both selections of one run
+can coexist.
+
 The environment and its options come from the run's ``config.json``: its
 ``eval_env_kwargs`` where the run was trained with training-only options (a study's
 ``train.env_options``, e.g. exploring starts), else its ``env_kwargs``, so each candidate is
@@ -50,9 +60,14 @@ from studies.spec import HELD_OUT_SEED_BASE, StudyError, parse_study
 from studies.store import atomic_write, atomic_write_bytes, atomic_write_text
 from studies.tables import display_table, summarize, to_markdown
 
-__all__ = ["RULE", "candidates", "choose", "select_snapshot", "selection_study_text"]
+__all__ = ["AVERAGED", "RULE", "RULE_WITH_AVERAGE", "candidates", "choose",
+           "select_snapshot", "selection_study_text", "window_candidates"]
 
 RULE = "max(success - collision) on validation; ties: lower collision, then later snapshot"
+RULE_WITH_AVERAGE = ("max(success - collision) on validation among the averaging window's "
+                     "policies and their average; ties: lower collision, then the average, "
+                     "then later snapshot")
+AVERAGED = "averaged"   # the candidate name of the window's average
 
 
 def _run_config(run_dir: Path) -> dict:
@@ -88,6 +103,35 @@ def candidates(run_dir: str | Path, after: int | None = None) -> list[tuple[int,
     return found
 
 
+def window_candidates(run_dir: str | Path,
+                      last_fraction: float = 0.25) -> list[tuple[int | str, Path]]:
+    """The ``--with-average`` candidates: the averaging window's ``(env steps, path)`` and
+    ``(AVERAGED, policy_averaged.npz)``. An existing ``policy_averaged.npz`` is used when it
+    averages exactly this window (so studies that evaluated it keep their rows); otherwise
+    it is written as ``python -m learners.averaging RUN_DIR`` would write it."""
+    from controllers.policy import load_policy
+    from learners.averaging import average_policy, averaging_window
+
+    run_dir = Path(run_dir)
+    try:
+        window = averaging_window(run_dir, last_fraction)
+    except (ValueError, FileNotFoundError) as e:
+        raise StudyError(str(e)) from None
+    path = run_dir / "policy_averaged.npz"
+    meta = load_policy(path)[1].get("averaged", {}) if path.is_file() else {}
+    if (meta.get("env_steps") != [s for s, _ in window]
+            or meta.get("last_fraction") != float(last_fraction)):
+        words = ["python", "-m", "learners.averaging", str(run_dir)]
+        if last_fraction != 0.25:
+            words += ["--last-fraction", repr(float(last_fraction))]
+        average_policy(run_dir, last_fraction, path, command=shlex.join(words))
+    return [*window, (AVERAGED, path)]
+
+
+def _variant_name(key: int | str) -> str:
+    return key if isinstance(key, str) else f"{key:09d}"
+
+
 def _toml(value) -> str:
     """``value`` (a JSON-like config value) as a TOML value."""
     if isinstance(value, bool):
@@ -108,10 +152,11 @@ def _toml(value) -> str:
     raise StudyError(f"cannot write the run's option value {value!r} into a study file")
 
 
-def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
+def selection_study_text(run_dir: str | Path, cands: list[tuple[int | str, Path]],
                          episodes: int, seed_base: int,
                          env_options: dict | None = None) -> str:
-    """The validation study of ``cands`` as study-file TOML: one variant per candidate.
+    """The validation study of ``cands`` as study-file TOML: one variant per candidate,
+    named by its env steps (nine digits) or, for the average, :data:`AVERAGED`.
 
     ``env_options`` (default: the run's evaluation options, module docstring) are the
     environment's options."""
@@ -135,8 +180,8 @@ def selection_study_text(run_dir: str | Path, cands: list[tuple[int, Path]],
             env_options = cfg.get("env_kwargs") or {}
     for key, value in env_options.items():
         lines.append(f"{json.dumps(key)} = {_toml(value)}")
-    for steps, path in cands:
-        lines += ["", "[[variants]]", f'name = "{steps:09d}"',
+    for key, path in cands:
+        lines += ["", "[[variants]]", f"name = {_toml(_variant_name(key))}",
                   f"checkpoints = {_toml({method: {env_id: str(path)}})}"]
     return "\n".join(lines) + "\n"
 
@@ -146,13 +191,15 @@ def _score(summary: pd.DataFrame) -> pd.Series:
 
 
 def choose(summary: pd.DataFrame) -> pd.Series:
-    """The row of ``summary`` (one per candidate: ``success``, ``collision``, ``steps``)
-    that :data:`RULE` picks."""
+    """The row of ``summary`` (one per candidate: ``success``, ``collision``, ``steps``
+    and, optionally, a boolean ``averaged``) that :data:`RULE` (with an ``averaged`` column:
+    :data:`RULE_WITH_AVERAGE`) picks."""
     if summary.empty:
         raise ValueError("no candidates to choose from")
-    scored = summary.assign(score=_score(summary))
-    order = scored.sort_values(["score", "collision", "steps"],
-                               ascending=[False, True, False], kind="mergesort")
+    averaged = summary["averaged"] if "averaged" in summary else False
+    scored = summary.assign(score=_score(summary), averaged=averaged)
+    order = scored.sort_values(["score", "collision", "averaged", "steps"],
+                               ascending=[False, True, False, False], kind="mergesort")
     return order.iloc[0]
 
 
@@ -160,46 +207,68 @@ def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int 
                     after: int | None = None, backend: str = "local", workers: int = 2,
                     address: str | None = None, progress: bool = True,
                     command: str | None = None, env_options: dict | None = None,
+                    with_average: bool = False, last_fraction: float = 0.25,
                     log=print) -> dict:
     """Evaluate the candidates of ``run_dir`` on validation scenes and write the choice
-    (module docstring); returns the contents of ``selected.json``."""
+    (module docstring); returns the contents of ``selected.json`` (``with_average``:
+    ``validated.json``)."""
     run_dir = Path(run_dir)
-    cands = candidates(run_dir, after)
+    if with_average:
+        if after is not None:
+            raise StudyError("--after does not apply with --with-average: the candidates "
+                             "are the averaging window's (set it with --last-fraction)")
+        cands = window_candidates(run_dir, last_fraction)
+        out, chosen_file, record_file = "validation", "policy_validated.npz", "validated.json"
+        total = int(_run_config(run_dir)["steps"])
+    else:
+        cands, total = candidates(run_dir, after), None
+        out, chosen_file, record_file = "selection", "policy_selected.npz", "selected.json"
+    names = {_variant_name(k): (k, p) for k, p in cands}
     text = selection_study_text(run_dir, cands, episodes, seed_base, env_options)
     study = parse_study(text, where=f"{run_dir} selection")
-    out = run_dir / "selection"
+    out = run_dir / out
     command = command or shlex.join(["python", "-m", "studies.select", str(run_dir)])
-    log(f"selecting among {len(cands)} candidates of {run_dir} ({cands[0][0]:,} to "
-        f"{cands[-1][0]:,} env steps) on {episodes} validation scenes (seeds {seed_base}+)")
+    snaps = [k for k, _ in cands if not isinstance(k, str)]
+    log(f"selecting among {len(cands)} candidates of {run_dir} ({snaps[0]:,} to "
+        f"{snaps[-1]:,} env steps{', and their average' if with_average else ''}) on "
+        f"{episodes} validation scenes (seeds {seed_base}+)")
     rows = run_study(study, out, backend=backend, workers=workers, address=address,
                      progress=progress, command=command, log=log)
     by = ("env", "method", "variant")
     summary = summarize(rows, by=by)
-    summary["steps"] = summary["variant"].astype(int)
+    summary["averaged"] = summary["variant"] == AVERAGED
+    summary["steps"] = [total if v == AVERAGED else int(v) for v in summary["variant"]]
     summary["score"] = _score(summary)
-    summary = summary.sort_values("steps").reset_index(drop=True)
+    summary = summary.sort_values(["steps", "averaged"]).reset_index(drop=True)
     best = choose(summary)
-    path = dict(cands)[int(best["steps"])]
+    key, path = names[best["variant"]]
+    if not with_average:
+        summary = summary.drop(columns="averaged")
     with atomic_write(out / "table.csv") as f:
         summary.to_csv(f, index=False)
     table = display_table(summary, by=by)
     table.insert(3, "score", [f"{s:.3f}" for s in summary["score"]])
     atomic_write_text(out / "table.md", to_markdown(table))
-    atomic_write_bytes(run_dir / "policy_selected.npz", path.read_bytes())
+    atomic_write_bytes(run_dir / chosen_file, path.read_bytes())
     record = {
-        "selected": str(path), "env_steps": int(best["steps"]), "rule": RULE,
+        "selected": str(path), "env_steps": int(best["steps"]),
+        "rule": RULE_WITH_AVERAGE if with_average else RULE,
         "validation": {"episodes": int(episodes), "seed_base": int(seed_base),
                        "success": float(best["success"]),
                        "collision": float(best["collision"]),
                        "timeout": float(best["timeout"]), "score": float(best["score"])},
-        "candidates": {int(r.steps): round(float(r.score), 6) for r in summary.itertuples()},
+        "candidates": {(r.variant if r.variant == AVERAGED else int(r.steps)):
+                       round(float(r.score), 6) for r in summary.itertuples()},
         "command": command,
     }
-    atomic_write_text(run_dir / "selected.json", json.dumps(record, indent=2) + "\n")
+    if with_average:
+        record["averaged"] = key == AVERAGED
+        record["last_fraction"] = float(last_fraction)
+    atomic_write_text(run_dir / record_file, json.dumps(record, indent=2) + "\n")
     log(to_markdown(table))
-    log(f"selected {path} ({int(best['steps']):,} env steps; validation success "
-        f"{best['success']:.3f}, collision {best['collision']:.3f}) -> "
-        f"{run_dir / 'policy_selected.npz'}")
+    what = "the average of the window" if key == AVERAGED else f"{int(best['steps']):,} env steps"
+    log(f"selected {path} ({what}; validation success {best['success']:.3f}, collision "
+        f"{best['collision']:.3f}) -> {run_dir / chosen_file}")
     return record
 
 
@@ -213,6 +282,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--after", type=int, default=None,
                     help="only snapshots taken after this many env steps (default: the end "
                          "of Stage 1 for cac and unrestricted, else 0)")
+    ap.add_argument("--with-average", action="store_true",
+                    help="candidates: the averaging window's policies and their average "
+                         "(writes validation/, policy_validated.npz, validated.json)")
+    ap.add_argument("--last-fraction", type=float, default=0.25,
+                    help="with --with-average: the window, as learners.averaging's option")
     ap.add_argument("--env-options", type=json.loads, default=None, metavar="JSON",
                     help="the environment's options as a JSON object (default: the run's "
                          "eval_env_kwargs, else its env_kwargs)")
@@ -229,7 +303,9 @@ def main(argv: list[str] | None = None) -> dict:
         return select_snapshot(args.run_dir, episodes=args.episodes, seed_base=args.seed_base,
                                after=args.after, backend=args.backend, workers=args.workers,
                                address=args.address, progress=not args.no_progress,
-                               command=command, env_options=args.env_options)
+                               command=command, env_options=args.env_options,
+                               with_average=args.with_average,
+                               last_fraction=args.last_fraction)
     except StudyError as e:
         sys.exit(f"error: {e}")
 

@@ -32,6 +32,20 @@ def test_rule_maximises_success_minus_collision_with_documented_ties():
         select.choose(s.iloc[:0])
 
 
+def test_rule_with_average_prefers_the_average_on_ties_only():
+    s = pd.DataFrame({"steps": [100, 200, 200], "averaged": [False, False, True],
+                      "success": [0.95, 0.90, 0.90], "collision": [0.02, 0.00, 0.00]})
+    # scores 0.93, 0.90, 0.90: the better snapshot beats the average
+    assert select.choose(s)["steps"] == 100
+    # equal score and collision: the average, though a snapshot is as late
+    pick = select.choose(s.drop(index=0))
+    assert bool(pick["averaged"]) and pick["steps"] == 200
+    # a lower collision rate still beats the average at equal score
+    s.loc[2, ["success", "collision"]] = [0.92, 0.02]
+    pick = select.choose(s.drop(index=0))
+    assert not bool(pick["averaged"]) and pick["collision"] == 0.0
+
+
 def test_toml_values_round_trip():
     value = {"sensor": {"noise_std": 0.1, "beams": 9, "on": True, "name": 'a "b"\\c'},
              "xs": [1.5, -2.0], "big": float("inf")}
@@ -146,3 +160,47 @@ def test_parse_of_generated_study_builds_every_candidate(tmp_path):
     cands = select.candidates(run)
     study = parse_study(select.selection_study_text(run, cands, 2, 0))
     assert len(study.runs) == len(cands)
+
+
+def test_select_with_average_validates_the_window_and_its_average(tmp_path):
+    import learners
+    from controllers.policy import load_policy
+    from learners.averaging import average_policy, averaging_window
+
+    run = tmp_path / "run"
+    learners.train(env=ENV, method="cac", seed=2, steps=1200, out=run, progress=False,
+                   stage1_fraction=0.25,
+                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
+                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
+                   env_kwargs={"max_steps": 40}, policy_snapshot_every=150)
+    steps = [s for s, _ in averaging_window(run)]   # snapshots land on whole vector steps
+    assert len(steps) == 3 and 900 <= steps[0] and steps[-1] == 1200
+    # an existing average of the same window is kept byte for byte (studies that evaluated
+    # it keep their rows); one of another window is rewritten
+    average_policy(run, command="made by hand")
+    before = (run / "policy_averaged.npz").read_bytes()
+    cands = select.window_candidates(run)
+    assert [k for k, _ in cands] == [*steps, select.AVERAGED]
+    assert (run / "policy_averaged.npz").read_bytes() == before
+    average_policy(run, last_fraction=0.5)
+    select.window_candidates(run)
+    meta = load_policy(run / "policy_averaged.npz")[1]
+    assert meta["averaged"]["env_steps"] == steps
+    assert meta["command"] == f"python -m learners.averaging {run}"
+
+    record = select.select_snapshot(run, episodes=3, seed_base=30, workers=1, progress=False,
+                                    with_average=True, log=lambda *_: None)
+    table = pd.read_csv(run / "validation" / "table.csv")
+    assert list(table["variant"].astype(str)) == [*(f"{s:09d}" for s in steps), select.AVERAGED]
+    best = select.choose(table)
+    assert record["averaged"] == bool(best["averaged"])
+    assert record["rule"] == select.RULE_WITH_AVERAGE
+    chosen = dict(cands)[select.AVERAGED if record["averaged"] else record["env_steps"]]
+    assert record["selected"] == str(chosen)
+    assert (run / "policy_validated.npz").read_bytes() == chosen.read_bytes()
+    assert json.loads((run / "validated.json").read_text()) == json.loads(json.dumps(record))
+    assert set(record["candidates"]) == {*steps, select.AVERAGED}
+    # the plain selection's files are not touched
+    assert not (run / "selected.json").exists() and not (run / "selection").exists()
+    with pytest.raises(StudyError, match="--after does not apply"):
+        select.select_snapshot(run, episodes=3, seed_base=30, after=0, with_average=True)
