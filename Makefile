@@ -82,6 +82,9 @@ results: $(STAMP)
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 0/cac"
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 1/cac"
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 2/cac"
+	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 3/cac"
+	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 4/cac"
+	for s in 0 1 2 3 4; do $(VPY) -m studies.select "results/auv_explore/policies/AUV2D-v0/seed $$s/cac" --with-average; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml
 	$(VPY) -m studies.collisions results/auv_explore
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
