@@ -84,7 +84,7 @@ results: $(STAMP)
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 2/cac"
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 3/cac"
 	$(VPY) -m learners.averaging "results/auv_explore/policies/AUV2D-v0/seed 4/cac"
-	for s in 0 1 2 3 4; do $(VPY) -m studies.select "results/auv_explore/policies/AUV2D-v0/seed $$s/cac" --with-average --env-options '{"velocity_obs": "both"}'; done
+	for s in 0 1 2 3 4; do $(VPY) -m studies.select "results/auv_explore/policies/AUV2D-v0/seed $$s/cac" --with-average --env-options '{"velocity_obs": "both"}' || exit 1; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml
 	$(VPY) -m studies.collisions results/auv_explore
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
