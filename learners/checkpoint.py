@@ -87,6 +87,7 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "alpha0": t.alpha0,
         "beta0": t.beta0,
         "actor": t.actor.state_dict(),
+        "actor_ema": None if t.actor_ema is None else t.actor_ema.state_dict(),
         "q1": t.q1.state_dict(),
         "q1_targ": t.q1_targ.state_dict(),
         "q2": None if t.q2 is None else t.q2.state_dict(),
@@ -147,11 +148,13 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     return state
 
 
-def export_policy(trainer: Trainer, path: str | Path, command: str | None = None) -> Path:
-    """Write the numpy deployment file ``policy.npz`` (module docstring)."""
+def export_policy(trainer: Trainer, path: str | Path, command: str | None = None,
+                  actor: Actor | None = None) -> Path:
+    """Write the numpy deployment file ``policy.npz`` (module docstring) of the trainer's
+    actor, or of ``actor`` (its averaged actor, ``TrainConfig.actor_ema``)."""
     path = Path(path)
     t = trainer
-    layers = t.actor.deterministic_layers()
+    layers = (t.actor if actor is None else actor).deterministic_layers()
     arrays: dict[str, np.ndarray] = {}
     for i, lin in enumerate(layers):
         arrays[f"layer{i}_weight"] = lin.weight.detach().numpy().astype(np.float32)
@@ -172,6 +175,8 @@ def export_policy(trainer: Trainer, path: str | Path, command: str | None = None
         "output": "tanh",
         "env_steps": t.env_step,
     }
+    if actor is not None:
+        meta["actor_ema"] = float(t.cfg.actor_ema)
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
     tmp.replace(path)

@@ -136,6 +136,14 @@ class TrainConfig:
     (``snapshots/policy_<env steps>.npz``, a few hundred KB each; 0: none). They let a
     study evaluate the policy along training, e.g. how much the final one depends on the
     update it was taken at."""
+    actor_ema: float = 0.0
+    """Polyak rate of an exponential moving average of the actor's parameters, updated
+    after every actor step (``ema <- ema + actor_ema * (actor - ema)``; 0: none). Two-stage
+    methods start it from the Stage-1 actor at the first Stage-2 actor step, so it
+    averages Stage-2 policies only. The average is deployment-only: nothing in training
+    reads it, so the run's log and ``policy.npz`` are those of the same run without it.
+    It is written as ``policy_ema.npz`` (and ``snapshots/ema_<env steps>.npz`` beside the
+    policy snapshots)."""
 
     def __post_init__(self) -> None:
         def fail(name: str, what: str) -> None:
@@ -226,6 +234,9 @@ class TrainConfig:
             fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
         if not 0.0 <= self.rmsprop_decay < 1.0:
             fail("rmsprop_decay", "must lie in [0, 1)")
+        if not (isinstance(self.actor_ema, int | float) and not isinstance(self.actor_ema, bool)
+                and 0.0 <= self.actor_ema <= 1.0):
+            fail("actor_ema", "must be a Polyak rate in [0, 1] (0: no averaged actor)")
 
     # -- derived quantities ----------------------------------------------------------------
     @property

@@ -61,6 +61,7 @@ runs give byte-identical logs; timings go to ``summary.json``.
 from __future__ import annotations
 
 import collections
+import copy
 import csv
 import dataclasses
 import json
@@ -185,6 +186,7 @@ class Trainer:
         self._ep = {k: np.zeros(cfg.num_envs) for k in ("r1", "r2", "r_dense", "len")}
         self._obs: np.ndarray | None = None
         self.stage2_warm = False
+        self.actor_ema: Actor | None = None   # TrainConfig.actor_ema's average, once started
         self.timing = {"collect_s": 0.0, "update_s": 0.0, "solve_s": 0.0}
 
     def _critic_pair(self) -> tuple[TwinQ, TwinQ]:
@@ -358,10 +360,18 @@ class Trainer:
         if y2 is not None:
             row["q2_loss"], row["q2_mean"] = self._critic_step(self.q2, self.q2_opt, t, y2)
         if actor:
+            averaging = self.cfg.actor_ema > 0 and (self.phase == "stage2"
+                                                    or not self.cfg.two_stage)
+            if averaging and self.actor_ema is None:
+                self.actor_ema = copy.deepcopy(self.actor)
             if self.phase == "stage2":
                 row.update(self._stage2_actor(t))
             else:
                 row.update(self._adam_actor(t))
+            if averaging:
+                with torch.no_grad():
+                    torch._foreach_lerp_(list(self.actor_ema.parameters()), self.actor_params,
+                                         float(self.cfg.actor_ema))
         if y1 is not None:
             self._polyak(self.q1, self.q1_targ)
         if y2 is not None:
@@ -541,6 +551,10 @@ class Trainer:
                         (self.out_dir / "snapshots").mkdir(exist_ok=True)
                         export_policy(self, self.out_dir / "snapshots"
                                       / f"policy_{self.env_step:09d}.npz", command=self.command)
+                        if self.actor_ema is not None:
+                            export_policy(self, self.out_dir / "snapshots"
+                                          / f"ema_{self.env_step:09d}.npz",
+                                          command=self.command, actor=self.actor_ema)
                         next_snap += snap
                     if self.out_dir is not None and self.env_step >= next_ckpt:
                         log_file.flush()
@@ -570,6 +584,9 @@ class Trainer:
             replay = cfg.save_replay or cfg.checkpoint_every > 0
             save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=replay)
             export_policy(self, self.out_dir / "policy.npz", command=self.command)
+            if self.actor_ema is not None:
+                export_policy(self, self.out_dir / "policy_ema.npz", command=self.command,
+                              actor=self.actor_ema)
             (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         self.log_rows = rows
         return summary
@@ -615,6 +632,9 @@ class Trainer:
         if saved.stage_steps()[:finished] != self.cfg.stage_steps()[:finished]:
             raise ValueError("changing `steps` would move a stage boundary already passed")
         self.actor.load_state_dict(st["actor"])
+        if st.get("actor_ema") is not None:
+            self.actor_ema = copy.deepcopy(self.actor)
+            self.actor_ema.load_state_dict(st["actor_ema"])
         self.q1.load_state_dict(st["q1"])
         self.q1_targ.load_state_dict(st["q1_targ"])
         self.actor_opt.load_state_dict(st["actor_opt"])

@@ -331,3 +331,74 @@ def test_policy_snapshots_leave_the_run_unchanged_and_load(tmp_path):
     first = np.load(snaps[0])
     assert json.loads(str(first["metadata"]))["env_steps"] == steps[0]
     assert any(not np.array_equal(first[k], final[k]) for k in final.files if k != "metadata")
+
+
+def _arrays(path):
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files if k != "metadata"}
+
+
+def test_actor_ema_is_deployment_only_and_averages_stage2(tmp_path):
+    import gymnasium as gym
+
+    import controllers
+    import safenav  # noqa: F401  (registers the environments)
+
+    kw = dict(env=ENV, method="cac", seed=4, steps=1200, progress=False, learning_starts=300,
+              stage1_fraction=0.25, stage2_critic_warmup=5, updates_per_step=1.0,
+              policy_snapshot_every=300, **SMALL)
+    learners.train(out=tmp_path / "plain", **kw)
+    learners.train(out=tmp_path / "ema", actor_ema=0.05, **kw)
+    # the average touches no training state or RNG: the same log and final policy
+    assert (tmp_path / "plain" / "log.csv").read_bytes() == \
+        (tmp_path / "ema" / "log.csv").read_bytes()
+    final = _arrays(tmp_path / "ema" / "policy.npz")
+    ema = _arrays(tmp_path / "ema" / "policy_ema.npz")
+    for k, v in _arrays(tmp_path / "plain" / "policy.npz").items():
+        assert np.array_equal(final[k], v)
+    assert any(not np.array_equal(ema[k], final[k]) for k in final)
+    assert not (tmp_path / "plain" / "policy_ema.npz").exists()
+    meta = json.loads(str(np.load(tmp_path / "ema" / "policy_ema.npz")["metadata"]))
+    assert meta["actor_ema"] == 0.05 and meta["env_steps"] == 1200
+    # EMA snapshots exist only from Stage 2 on (Stage 1: 300 env steps)
+    ema_snaps = sorted((tmp_path / "ema" / "snapshots").glob("ema_*.npz"))
+    assert ema_snaps and all(int(p.stem.split("_")[1]) > 300 for p in ema_snaps)
+    env = gym.make(ENV)
+    obs, info = env.reset(seed=0)
+    pi = controllers.make("policy", env, checkpoint=tmp_path / "ema" / "policy_ema.npz")
+    pi.reset(seed=0)
+    assert env.action_space.contains(np.asarray(pi.act(obs, info), dtype=np.float32))
+    # rate 1: the "average" is the live actor
+    learners.train(out=tmp_path / "one", actor_ema=1.0, **kw)
+    one = _arrays(tmp_path / "one" / "policy_ema.npz")
+    last = _arrays(tmp_path / "one" / "policy.npz")
+    assert all(np.allclose(one[k], last[k], rtol=0, atol=1e-7) for k in last)
+    # a vanishing rate keeps the actor Stage 2 started from: the last Stage-1 snapshot
+    learners.train(out=tmp_path / "tiny", actor_ema=1e-12, **kw)
+    start = sorted((tmp_path / "tiny" / "snapshots").glob("policy_*.npz"))[0]
+    assert int(start.stem.split("_")[1]) < 320   # taken at the end of Stage 1
+    tiny, s1 = _arrays(tmp_path / "tiny" / "policy_ema.npz"), _arrays(start)
+    assert all(np.allclose(tiny[k], s1[k], rtol=0, atol=1e-6) for k in s1)
+    with pytest.raises(ValueError, match="actor_ema"):
+        TrainConfig(env_id=ENV, actor_ema=1.5)
+
+
+def test_resume_restores_the_actor_ema(tmp_path):
+    # a single-stage method (its average starts at the first actor update): resuming a
+    # two-stage run with more steps would move its stage boundary
+    kw = dict(env=ENV, method="goal_only", seed=5, progress=False, learning_starts=300,
+              updates_per_step=1.0, actor_ema=0.1, checkpoint_every=400, **SMALL)
+    learners.train(out=tmp_path, steps=800, **kw)   # as if interrupted at 800 steps
+    before = _arrays(tmp_path / "policy_ema.npz")
+    assert learners.load_checkpoint(tmp_path)["actor_ema"] is not None
+    t = Trainer(TrainConfig(env_id=ENV, steps=1200, **{
+        k: v for k, v in kw.items() if k not in ("env", "progress")}))
+    t.resume(tmp_path / "checkpoint.pt")
+    restored = {f"layer{i}_{n}": getattr(lin, n).detach().numpy().astype(np.float32)
+                for i, lin in enumerate(t.actor_ema.deterministic_layers())
+                for n in ("weight", "bias")}
+    assert all(np.array_equal(restored[k], before[k]) for k in before)
+    # and the resumed run goes on averaging: its final average is a new one
+    learners.train(out=tmp_path, steps=1200, resume=True, **kw)
+    after = _arrays(tmp_path / "policy_ema.npz")
+    assert any(not np.array_equal(after[k], before[k]) for k in before)
