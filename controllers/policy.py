@@ -6,7 +6,11 @@ the Linear layers of the actor's deterministic path and a JSON metadata string::
     x_0 = obs;  x_{i+1} = relu(W_i x_i + b_i)  (i < L - 1);  action = tanh(W_{L-1} x + b_{L-1})
 
 ``act`` returns that deterministic (mean) action, float32, in the environment's
-normalised action space. Construction checks that the environment's observation and
+normalised action space; with ``action_noise = sigma > 0`` it returns
+``tanh(W_{L-1} x + b_{L-1} + sigma * n)`` instead, ``n`` standard normal from a generator
+that :meth:`PolicyController.reset` seeds (``seed`` given: every episode draws the same
+noise on every run), a fixed-width stand-in for the actor's Gaussian, which
+``policy.npz`` does not store. Construction checks that the environment's observation and
 action spaces (shape and bounds) match the ones the policy was trained on, and raises a
 ``ValueError`` naming the mismatch otherwise. The environment id is not required to
 match (a policy may be evaluated on a variant of its training environment); it is in
@@ -79,7 +83,13 @@ def load_policy(checkpoint: str | Path) -> tuple[list[tuple[np.ndarray, np.ndarr
 class PolicyController:
     """Deterministic learned policy from ``policy.npz`` (module docstring)."""
 
-    def __init__(self, env, checkpoint: str | Path) -> None:
+    def __init__(self, env, checkpoint: str | Path, action_noise: float = 0.0) -> None:
+        noise = float(action_noise)
+        if not (np.isfinite(noise) and noise >= 0.0):
+            raise ValueError(f"action_noise must be a finite number >= 0 (the standard "
+                             f"deviation added before the tanh), got {action_noise!r}")
+        self.action_noise = noise
+        self._rng = np.random.default_rng()
         self.env = env
         self.path = _resolve(checkpoint)
         self.layers, self.metadata = load_policy(self.path)
@@ -93,12 +103,19 @@ class PolicyController:
         self._shape = tuple(env.action_space.shape)
 
     def reset(self, seed: int | None = None) -> None:
-        """Stateless policy; present for the controller protocol."""
+        """Seed the action noise (``action_noise > 0``); the policy is otherwise stateless."""
+        self._rng = np.random.default_rng(seed)
 
     def act(self, obs, info: dict[str, Any] | None = None) -> np.ndarray:
         x = np.asarray(obs, dtype=np.float32).reshape(-1)
         last = len(self.layers) - 1
         for i, (w, b) in enumerate(self.layers):
             x = w @ x + b
-            x = np.tanh(x) if i == last else self._act_fn(x)
+            if i == last:
+                if self.action_noise > 0.0:
+                    x = x + np.float32(self.action_noise) * self._rng.standard_normal(
+                        x.shape).astype(np.float32)
+                x = np.tanh(x)
+            else:
+                x = self._act_fn(x)
         return x.reshape(self._shape)

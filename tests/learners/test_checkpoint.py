@@ -239,3 +239,28 @@ def test_a_nested_dataclass_env_option_trains_saves_and_loads(tmp_path):
     ctrl = PolicyController(env, out / "policy.npz")
     obs, info = env.reset(seed=0)
     assert ctrl.act(obs, info).shape == (2,)
+
+
+def test_policy_action_noise_is_seeded_and_off_by_default(run_dir):
+    env = gym.make(ENV)
+    obs, info = env.reset(seed=0)
+    plain = PolicyController(env, run_dir)
+    mean = plain.act(obs, info)
+    noisy = PolicyController(env, run_dir, action_noise=0.3)
+    noisy.reset(seed=7)
+    a1 = [noisy.act(obs, info) for _ in range(3)]
+    noisy.reset(seed=7)
+    a2 = [noisy.act(obs, info) for _ in range(3)]
+    assert all(np.array_equal(x, y) for x, y in zip(a1, a2, strict=True))  # seeded
+    assert not np.array_equal(a1[0], a1[1])                                  # noisy
+    assert all(env.action_space.contains(a) for a in a1)
+    # the noise is added before the tanh: atanh(action) - atanh(mean) ~ N(0, 0.3^2)
+    noisy.reset(seed=1)
+    z = np.array([np.arctanh(np.clip(noisy.act(obs, info), -0.999999, 0.999999))
+                  for _ in range(2000)]) - np.arctanh(np.clip(mean, -0.999999, 0.999999))
+    assert abs(z.mean()) < 0.03 and abs(z.std() - 0.3) < 0.03
+    plain.reset(seed=3)
+    assert np.array_equal(plain.act(obs, info), mean)   # default: deterministic
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ValueError, match="action_noise"):
+            PolicyController(env, run_dir, action_noise=bad)
