@@ -87,6 +87,7 @@ results: $(STAMP)
 	for s in 0 1 2 3 4; do $(VPY) -m studies.select "results/auv_explore/policies/AUV2D-v0/seed $$s/cac" --with-average --env-options '{"velocity_obs": "both"}' || exit 1; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore.toml
 	$(VPY) -m studies.collisions results/auv_explore
+	$(VPY) -m studies.ablations --config studies/configs/auv_noise.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore_ema.toml --train-missing --workers 2
 	for s in 5 6; do $(VPY) -m learners.averaging "results/auv_explore_ema/policies/AUV2D-v0/seed $$s/cac" || exit 1; done
 	for s in 5 6; do $(VPY) -m studies.select "results/auv_explore_ema/policies/AUV2D-v0/seed $$s/cac" --with-average || exit 1; done
