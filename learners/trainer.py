@@ -344,9 +344,11 @@ class Trainer:
         opt.step()
         return loss.item(), qs.detach().mean().item()
 
-    def _polyak(self, q: TwinQ, q_targ: TwinQ) -> None:
+    @staticmethod
+    def _polyak(net: torch.nn.Module, avg: torch.nn.Module, rate: float) -> None:
+        """``avg <- avg + rate * (net - avg)``, parameter by parameter."""
         with torch.no_grad():
-            torch._foreach_lerp_(list(q_targ.parameters()), list(q.parameters()), self.cfg.tau)
+            torch._foreach_lerp_(list(avg.parameters()), list(net.parameters()), float(rate))
 
     def update(self, actor: bool = True) -> dict[str, Any]:
         """One gradient update of the critics and (unless ``actor=False``) the actor."""
@@ -369,13 +371,11 @@ class Trainer:
             else:
                 row.update(self._adam_actor(t))
             if averaging:
-                with torch.no_grad():
-                    torch._foreach_lerp_(list(self.actor_ema.parameters()), self.actor_params,
-                                         float(self.cfg.actor_ema))
+                self._polyak(self.actor, self.actor_ema, self.cfg.actor_ema)
         if y1 is not None:
-            self._polyak(self.q1, self.q1_targ)
+            self._polyak(self.q1, self.q1_targ, self.cfg.tau)
         if y2 is not None:
-            self._polyak(self.q2, self.q2_targ)
+            self._polyak(self.q2, self.q2_targ, self.cfg.tau)
         self.updates += 1
         self.timing["update_s"] += time.perf_counter() - t0
         return row

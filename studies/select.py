@@ -219,9 +219,8 @@ def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int 
                              "are the averaging window's (set it with --last-fraction)")
         cands = window_candidates(run_dir, last_fraction)
         out, chosen_file, record_file = "validation", "policy_validated.npz", "validated.json"
-        total = int(_run_config(run_dir)["steps"])
     else:
-        cands, total = candidates(run_dir, after), None
+        cands = candidates(run_dir, after)
         out, chosen_file, record_file = "selection", "policy_selected.npz", "selected.json"
     names = {_variant_name(k): (k, p) for k, p in cands}
     text = selection_study_text(run_dir, cands, episodes, seed_base, env_options)
@@ -236,14 +235,15 @@ def select_snapshot(run_dir: str | Path, *, episodes: int = 200, seed_base: int 
                      progress=progress, command=command, log=log)
     by = ("env", "method", "variant")
     summary = summarize(rows, by=by)
-    summary["averaged"] = summary["variant"] == AVERAGED
-    summary["steps"] = [total if v == AVERAGED else int(v) for v in summary["variant"]]
+    # the average is dated at the window's last policy (the run's end)
+    summary["steps"] = [snaps[-1] if v == AVERAGED else int(v) for v in summary["variant"]]
+    if with_average:
+        summary["averaged"] = summary["variant"] == AVERAGED
     summary["score"] = _score(summary)
-    summary = summary.sort_values(["steps", "averaged"]).reset_index(drop=True)
+    summary = summary.sort_values(["steps", *(["averaged"] if with_average else [])])
+    summary = summary.reset_index(drop=True)
     best = choose(summary)
     key, path = names[best["variant"]]
-    if not with_average:
-        summary = summary.drop(columns="averaged")
     with atomic_write(out / "table.csv") as f:
         summary.to_csv(f, index=False)
     table = display_table(summary, by=by)

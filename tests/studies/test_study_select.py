@@ -99,19 +99,25 @@ def test_selection_validates_on_the_evaluation_env_not_the_training_only_options
         select.main([str(run), "--env-options", "[1, 2]"])
 
 
+def _tiny_cac_run(run, seed, snapshot_every):
+    """A 1200-step CAC run on Nav2D (Stage 1: 300 steps) with policy snapshots."""
+    import learners
+
+    learners.train(env=ENV, method="cac", seed=seed, steps=1200, out=run, progress=False,
+                   stage1_fraction=0.25,
+                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
+                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
+                   env_kwargs={"max_steps": 40}, policy_snapshot_every=snapshot_every)
+    return run
+
+
 def test_select_snapshot_end_to_end(tmp_path):
     import gymnasium as gym
 
     import controllers
-    import learners
     import safenav  # noqa: F401  (registers the environments)
 
-    run = tmp_path / "run"
-    learners.train(env=ENV, method="cac", seed=0, steps=1200, out=run, progress=False,
-                   stage1_fraction=0.25,
-                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
-                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
-                   env_kwargs={"max_steps": 40}, policy_snapshot_every=400)
+    run = _tiny_cac_run(tmp_path / "run", seed=0, snapshot_every=400)
     cands = select.candidates(run, after=0)
     assert [s for s, _ in cands] == sorted(s for s, _ in cands)
     assert len(select.candidates(run, after=cands[0][0])) == len(cands) - 1
@@ -163,16 +169,10 @@ def test_parse_of_generated_study_builds_every_candidate(tmp_path):
 
 
 def test_select_with_average_validates_the_window_and_its_average(tmp_path):
-    import learners
     from controllers.policy import load_policy
     from learners.averaging import average_policy, averaging_window
 
-    run = tmp_path / "run"
-    learners.train(env=ENV, method="cac", seed=2, steps=1200, out=run, progress=False,
-                   stage1_fraction=0.25,
-                   learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
-                   actor_hidden=(32, 32), critic_hidden=(32, 32), batch_size=64, num_envs=8,
-                   env_kwargs={"max_steps": 40}, policy_snapshot_every=150)
+    run = _tiny_cac_run(tmp_path / "run", seed=2, snapshot_every=150)
     steps = [s for s, _ in averaging_window(run)]   # snapshots land on whole vector steps
     assert len(steps) == 3 and 900 <= steps[0] and steps[-1] == 1200
     # an existing average of the same window is kept byte for byte (studies that evaluated
