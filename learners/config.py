@@ -115,6 +115,12 @@ class TrainConfig:
     """Stage-2 actor step: 'rmsprop' (Eq. (3) in a diagonal RMSprop metric) or 'sgd'."""
     stage2_lr: float = 3e-4
     """Stage-2 actor step size (theta += lr * step)."""
+    stage2_lr_final: float | None = None
+    """Stage 2: anneal the actor step size linearly in env steps, from ``stage2_lr`` where
+    Stage 2 starts to this value at the run's last env step (None: constant ``stage2_lr``).
+    The RMSprop step's length per coordinate does not shrink as the task gradient does, so
+    a constant step size keeps the policy moving to the end; annealing it lets the final
+    policy settle (cf. the linear step-size annealing of PPO's reference implementation)."""
     rmsprop_decay: float = 0.99
     """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
     rmsprop_eps: float = 1e-8
@@ -230,6 +236,12 @@ class TrainConfig:
             fail("cert_ema_updates", "must be an integer >= 1")
         if not 0.0 <= self.delta < 1.0:
             fail("delta", "must lie in [0, 1) (cos(step, g1) >= delta; negative never acts)")
+        if self.stage2_lr_final is not None and not (
+                isinstance(self.stage2_lr_final, int | float)
+                and not isinstance(self.stage2_lr_final, bool)
+                and 0.0 <= self.stage2_lr_final <= self.stage2_lr and self.two_stage):
+            fail("stage2_lr_final", "must be None or in [0, stage2_lr], and applies to the "
+                 f"two-stage methods {TWO_STAGE} (the others have no Stage 2)")
         if self.stage2_step not in ("rmsprop", "sgd"):
             fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
         if not 0.0 <= self.rmsprop_decay < 1.0:

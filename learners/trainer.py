@@ -52,7 +52,8 @@ unrestricted), ``active`` (the constraint binds; for unrestricted: would bind) a
 running mean of the policy's certificate ``(1 - gamma) E[min Q1(s, pi(s))]`` on the batches
 (Stage 1 and Stage 2), ``recovery`` (``cert_tolerance`` only) whether the update ascended
 J1 alone because ``cert_policy`` had fallen more than ``cert_tolerance`` below its value at
-the end of Stage 1. Episode columns are over the last ``log_window`` finished
+the end of Stage 1; ``step_size`` (``stage2_lr_final`` only) the Stage-2 actor step size of
+the update. Episode columns are over the last ``log_window`` finished
 episodes: ``ep_return_r1``, ``ep_return_r2``, ``ep_return_dense``, ``ep_length``,
 ``success_rate``, ``collision_rate``, ``timeout_rate``. No wall-clock column: two seeded
 runs give byte-identical logs; timings go to ``summary.json``.
@@ -114,6 +115,7 @@ LOG_COLUMNS = (
     "timeout_rate",
     "cert_policy",
     "recovery",
+    "step_size",
 )
 
 
@@ -458,11 +460,10 @@ class Trainer:
             c12 = dot(h1, h2) / max(norm(h1) * norm(h2), 1e-300)
             active, status, ratio = c12 < cfg.delta, "unrestricted", 1.0
         self.timing["solve_s"] += time.perf_counter() - ts
+        lr = self.stage2_step_size()
         with torch.no_grad():
             theta_old = parameters_to_vector(self.actor_params)
-            vector_to_parameters(
-                theta_old + cfg.stage2_lr * torch.from_numpy(step), self.actor_params
-            )
+            vector_to_parameters(theta_old + lr * torch.from_numpy(step), self.actor_params)
             applied = (parameters_to_vector(self.actor_params) - theta_old).numpy()
         n1, n2, ns = (norm(x) for x in (g1, g2, applied))
         step_dot_g1 = dot(applied, g1)
@@ -479,7 +480,20 @@ class Trainer:
             "restricted_status": status,
             "cert_policy": cert_policy,
             **({"recovery": int(recovery)} if cfg.cert_tolerance is not None else {}),
+            **({"step_size": lr} if cfg.stage2_lr_final is not None else {}),
         }
+
+    def stage2_step_size(self) -> float:
+        """The Stage-2 actor step size at the current env step: ``stage2_lr``, or with
+        ``stage2_lr_final`` the linear interpolation from ``stage2_lr`` at Stage 2's first
+        env step to ``stage2_lr_final`` at ``steps`` (a function of the env step alone, so a
+        resumed run continues the same schedule)."""
+        cfg = self.cfg
+        if cfg.stage2_lr_final is None:
+            return cfg.stage2_lr
+        start = cfg.stage2_start()
+        frac = min(max((self.env_step - start) / max(cfg.steps - start, 1), 0.0), 1.0)
+        return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
 
     # -- the loop -------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:

@@ -402,3 +402,30 @@ def test_resume_restores_the_actor_ema(tmp_path):
     learners.train(out=tmp_path, steps=1200, resume=True, **kw)
     after = _arrays(tmp_path / "policy_ema.npz")
     assert any(not np.array_equal(after[k], before[k]) for k in before)
+
+
+def test_stage2_step_size_anneals_linearly_to_its_final_value():
+    """stage2_lr_final: the step size is stage2_lr at Stage 2's start and falls linearly in
+    env steps to stage2_lr_final at the last step; it is logged, and it scales the step."""
+    lr0, steps = 3e-4, 1600
+    log = _stage2_log(stage2_lr_final=0.0, stage2_lr=lr0)
+    start = round(steps * 0.5)  # _stage2_log's default stage1_fraction
+    expected = lr0 * (1.0 - (log["env_step"] - start) / (steps - start))
+    np.testing.assert_allclose(log["step_size"], expected, rtol=1e-12, atol=1e-15)
+    assert log["step_size"].iloc[0] > 0.9 * lr0 and log["step_size"].iloc[-1] < 0.02 * lr0
+    # the last updates, at env step `steps`, move nothing
+    assert (log[log["env_step"] == steps]["step_dot_g1"] == 0).all()
+    tr = _trainer(stage2_lr=1e-3, stage2_lr_final=1e-4)  # steps=4000, Stage 2 from 2000
+    for env_step, lr in ((0, 1e-3), (2000, 1e-3), (3000, 5.5e-4), (4000, 1e-4), (9999, 1e-4)):
+        tr.env_step = env_step
+        assert math.isclose(tr.stage2_step_size(), lr, rel_tol=1e-12)
+    # off by default: the constant step size, and no column
+    tr = _trainer()
+    tr.env_step = 3000
+    assert tr.stage2_step_size() == tr.cfg.stage2_lr
+    plain = _stage2_log()
+    assert "step_size" not in plain or plain["step_size"].isna().all()
+    with pytest.raises(ValueError, match="stage2_lr_final"):
+        TrainConfig(env_id=ENV, method="goal_only", stage2_lr_final=0.0)
+    with pytest.raises(ValueError, match="stage2_lr_final"):
+        TrainConfig(env_id=ENV, method="cac", stage2_lr=1e-4, stage2_lr_final=1e-3)
