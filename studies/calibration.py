@@ -2,6 +2,7 @@
 
     python -m studies.calibration [--config FILE] [--profile quick] [--episodes N]
                                   [--repeats K] [--checkpoint METHOD=ENV=PATH ...]
+                                  [--variant NAME ...]
                                   [--backend local|ray] [--workers N] [--out DIR]
 
 For every learned method with a checkpoint and every environment of the study
@@ -48,6 +49,7 @@ rollout), ``calibration.csv`` (one row per start state), ``stats.json``, ``table
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shlex
 import sys
@@ -289,6 +291,20 @@ def parse_checkpoints(items: list[str]) -> dict[str, dict[str, str]]:
     return out
 
 
+def select_variants(study, names: list[str]):
+    """The study restricted to the variants ``names`` (each must be one of the study's)."""
+    unknown = [n for n in names if n not in study.variants]
+    if unknown:
+        raise SystemExit(f"--variant {unknown[0]!r} is not a variant of {study.path}; its "
+                         f"variants are {list(study.variants)}")
+    return dataclasses.replace(
+        study, variants=tuple(v for v in study.variants if v in names),
+        runs=tuple(r for r in study.runs if r.variant in names),
+        skipped=tuple((label, why) for label, why in study.skipped
+                      if any(f"[{n}]" in label if n != "default" else "[" not in label
+                             for n in names)))
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=CONFIG)
@@ -298,6 +314,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--heatmaps", type=int, default=1, help="scenes with a V1 heatmap")
     ap.add_argument("--checkpoint", action="append", default=[],
                     help="METHOD=ENV_ID=PATH (a training run directory); repeatable")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME",
+                    help="calibrate only this variant of the study (repeatable; with --out, "
+                         "so the study's own results folder keeps every variant)")
     add_backend_args(ap)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
@@ -308,6 +327,8 @@ def main(argv: list[str] | None = None) -> dict:
     study = load_study(args.config, profile=args.profile, overrides=overrides,
                        skip_unavailable=True,
                        extra_checkpoints=parse_checkpoints(args.checkpoint))
+    if args.variant:
+        study = select_variants(study, args.variant)
     out = args.out or Path("results") / study.name
     if not study.runs:
         for label, why in study.skipped:

@@ -119,6 +119,24 @@ def test_calibration_end_to_end(tiny_checkpoint, tmp_path):
     assert "python -m studies.calibration --config" in (out / "README.md").read_text()
 
 
+def test_calibration_variant_filter_runs_only_the_named_variants(tiny_checkpoint, tmp_path):
+    extra = (f'[method_options.cac]\nstochastic = true\n[[variants]]\nname = "again"\n'
+             f'checkpoints = {{ cac = {{ "{NAV}" = "{tiny_checkpoint}" }} }}\n'
+             f'[[variants]]\nname = "later"\noptional = true\n'
+             f'checkpoints = {{ cac = {{ "{NAV}" = "{tmp_path / "not_trained"}" }} }}')
+    cfg = tmp_path / "cal.toml"
+    cfg.write_text(_study(tiny_checkpoint, ["cac"], extra)
+                   .replace("episodes = 3", "episodes = 3\nrepeats = 2"))
+    args = ["--config", str(cfg), "--workers", "1", "--no-progress"]
+    stats = calibration.main([*args, "--out", str(tmp_path / "one"), "--variant", "again"])
+    assert list(stats) == [f"{NAV}|cac|again"]
+    rows = pd.read_csv(tmp_path / "one" / "episodes.csv")
+    assert set(rows.variant) == {"again"} and len(rows) == 6
+    assert "later" not in (tmp_path / "one" / "README.md").read_text()  # its skip note too
+    with pytest.raises(SystemExit, match="'nope' is not a variant.*'again'"):
+        calibration.main([*args, "--out", str(tmp_path / "two"), "--variant", "nope"])
+
+
 @pytest.fixture
 def no_shipped_weights(tmp_path, monkeypatch):
     """Pretend no weights are shipped, so that --train-missing has work to do."""
