@@ -133,7 +133,7 @@ def test_calibration_variant_filter_runs_only_the_named_variants(tiny_checkpoint
     rows = pd.read_csv(tmp_path / "one" / "episodes.csv")
     assert set(rows.variant) == {"again"} and len(rows) == 6
     assert "later" not in (tmp_path / "one" / "README.md").read_text()  # its skip note too
-    with pytest.raises(SystemExit, match="'nope' is not a variant.*'again'"):
+    with pytest.raises(SystemExit, match=r"'nope' is not a variant.*'again'"):
         calibration.main([*args, "--out", str(tmp_path / "two"), "--variant", "nope"])
 
 
