@@ -49,7 +49,6 @@ rollout), ``calibration.csv`` (one row per start state), ``stats.json``, ``table
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import shlex
 import sys
@@ -62,7 +61,7 @@ from scipy.stats import rankdata
 
 import safenav
 from studies.runner import add_backend_args, run_study
-from studies.spec import RunSpec, coerce_env_options, load_study
+from studies.spec import RunSpec, StudyError, coerce_env_options, load_study
 from studies.stats import auroc, bootstrap_corr, expected_calibration_error, pearson, spearman
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import to_markdown
@@ -291,20 +290,6 @@ def parse_checkpoints(items: list[str]) -> dict[str, dict[str, str]]:
     return out
 
 
-def select_variants(study, names: list[str]):
-    """The study restricted to the variants ``names`` (each must be one of the study's)."""
-    unknown = [n for n in names if n not in study.variants]
-    if unknown:
-        raise SystemExit(f"--variant {unknown[0]!r} is not a variant of {study.path}; its "
-                         f"variants are {list(study.variants)}")
-    return dataclasses.replace(
-        study, variants=tuple(v for v in study.variants if v in names),
-        runs=tuple(r for r in study.runs if r.variant in names),
-        skipped=tuple((label, why) for label, why in study.skipped
-                      if any(f"[{n}]" in label if n != "default" else "[" not in label
-                             for n in names)))
-
-
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", type=Path, default=CONFIG)
@@ -324,11 +309,13 @@ def main(argv: list[str] | None = None) -> dict:
                           *(argv if argv is not None else sys.argv[1:])])
     overrides = {k: v for k, v in (("episodes", args.episodes), ("repeats", args.repeats))
                  if v is not None}
-    study = load_study(args.config, profile=args.profile, overrides=overrides,
-                       skip_unavailable=True,
-                       extra_checkpoints=parse_checkpoints(args.checkpoint))
-    if args.variant:
-        study = select_variants(study, args.variant)
+    try:
+        study = load_study(args.config, profile=args.profile, overrides=overrides,
+                           skip_unavailable=True,
+                           extra_checkpoints=parse_checkpoints(args.checkpoint),
+                           only_variants=args.variant or None)
+    except StudyError as e:
+        raise SystemExit(str(e)) from None
     out = args.out or Path("results") / study.name
     if not study.runs:
         for label, why in study.skipped:

@@ -272,7 +272,8 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                 overrides: dict | None = None, skip_unavailable: bool = False,
                 check_build: bool = True,
                 extra_checkpoints: dict[str, dict[str, str]] | None = None,
-                variant_checkpoints: dict[str, dict[str, dict[str, str]]] | None = None
+                variant_checkpoints: dict[str, dict[str, dict[str, str]]] | None = None,
+                only_variants: list[str] | tuple[str, ...] | None = None
                 ) -> Study:
     """Parse a study from TOML text. ``overrides`` replace keys of ``[study]`` last.
 
@@ -283,7 +284,9 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
     ``skip_unavailable`` drops runs whose method cannot be built yet (controller module
     missing, no checkpoint) and records why in :attr:`Study.skipped`; otherwise such a run
     is an error. ``check_build`` constructs every (env, method, variant) controller once,
-    so that bad controller options fail here rather than in a worker.
+    so that bad controller options fail here rather than in a worker. ``only_variants``
+    keeps just the named variants (each must be one of the file's), as if the others were
+    not in it.
     """
     from studies import methods as M
 
@@ -369,6 +372,12 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
         names.append(v["name"])
     if len(set(names)) != len(names):
         _fail(f"{where} [[variants]]", f"variant names must be unique, got {names}")
+    if only_variants is not None:
+        for n in only_variants:
+            if n not in names:
+                _fail(where, f"{n!r} is not a variant of the study; its variants are {names}")
+        variants = [v for v in variants if v["name"] in only_variants]
+        names = [v["name"] for v in variants]
 
     runs: list[RunSpec] = []
     skipped: list[tuple[str, str]] = []
