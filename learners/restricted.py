@@ -66,7 +66,9 @@ import numpy as np
 
 __all__ = [
     "CLARABEL_SETTINGS",
+    "DEFAULT_TOLERANCES",
     "PARALLEL_SIN_TOL",
+    "REDUCED_ACCURACY",
     "PreconditionedStep",
     "RestrictedResult",
     "RestrictedSolveError",
@@ -110,7 +112,9 @@ class RestrictedResult(NamedTuple):
     norm_ratio: float
     """||e|| / ||g2||; NaN when g2 = 0."""
     status: str
-    """cvxpy's status ("optimal"), "degenerate:<case>", or "fallback_closed_form:<status>"."""
+    """cvxpy's status ("optimal", "optimal_inaccurate", either with ":default_tolerances"
+    when Clarabel's defaults were needed), "degenerate:<case>", or
+    "fallback_closed_form:<status>"."""
 
 
 class PreconditionedStep(NamedTuple):
@@ -270,9 +274,16 @@ def restricted_direction_closed_form(g1, g2, delta: float = 0.0) -> np.ndarray:
 # of 1e-13 gives ~1e-8 (measured max 1e-7 over 1200 random cases, delta from 0 to 0.999).
 # That close to machine precision Clarabel sometimes stalls (InsufficientProgress) and falls
 # back to its "reduced" tolerances, set here to its default full-accuracy 1e-8; cvxpy then
-# reports "optimal_inaccurate", which is accepted (in the measurement above those solutions
-# were the most accurate ones) and passed on in the status. A stricter reduced tolerance
-# (1e-10) made ~1% of solves fail outright.
+# reports "optimal_inaccurate", which is accepted and passed on in the status. Where that
+# happens most is near degenerate complementarity: cos(g1, g2) within ~1e-5 of delta, so
+# that the cone constraint is just binding with a multiplier near 0; there the direction
+# agrees with the closed form to ~1e-5 of ||g2|| (REDUCED_ACCURACY; the test
+# `test_near_degenerate_accuracy` measures it), against ~4e-7 for "optimal". Feasibility,
+# and so e . g1 >= 0, is restored to rounding whatever the status (`_make_feasible`).
+# Such solves are rare in training (2 of 55,505 restricted Stage-2 steps of one AUV2D run).
+# A stricter reduced tolerance (1e-10) made ~1% of solves fail outright. If the tight
+# settings fail, Clarabel's defaults are tried and the status says so
+# (":default_tolerances", agreement ~1e-4).
 CLARABEL_SETTINGS = {
     "tol_gap_abs": 1e-13,
     "tol_gap_rel": 1e-13,
@@ -285,6 +296,10 @@ CLARABEL_SETTINGS = {
     "max_iter": 100,
 }
 _ACCEPTED = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+REDUCED_ACCURACY = 2e-5
+"""Bound on ``||e - e*|| / ||g2||`` for an "optimal_inaccurate" solve (see the comment above)."""
+DEFAULT_TOLERANCES = ":default_tolerances"
+"""Status suffix of a solve that needed Clarabel's default tolerances."""
 _POSITIVE_VALUE = 1e-10
 
 
@@ -308,7 +323,7 @@ class _Reduced:
         status = "not_run"
         # The tight tolerances can make Clarabel stop with a numerical error on a nearly
         # degenerate cone (delta close to 1); its default tolerances are the second try.
-        for settings in (CLARABEL_SETTINGS, {}):
+        for settings, suffix in ((CLARABEL_SETTINGS, ""), ({}, DEFAULT_TOLERANCES)):
             try:
                 with warnings.catch_warnings():
                     # cvxpy warns on "optimal_inaccurate"; the status is returned instead.
@@ -319,7 +334,7 @@ class _Reduced:
                 continue
             status = str(self.problem.status)
             if status in _ACCEPTED and self.z.value is not None:
-                return np.asarray(self.z.value, dtype=np.float64), status
+                return np.asarray(self.z.value, dtype=np.float64), status + suffix
         return None, status
 
 

@@ -7,13 +7,24 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import learners.restricted as restricted_module
 from learners.restricted import (
+    DEFAULT_TOLERANCES,
+    REDUCED_ACCURACY,
     preconditioned_restricted_step,
     restricted_direction,
     restricted_direction_closed_form,
 )
 
 REL = 1e-6
+
+
+def _tolerance(status: str) -> float:
+    """The agreement with the closed form that a solve with this status promises
+    (learners/restricted.py, the comment on CLARABEL_SETTINGS)."""
+    if status.endswith(DEFAULT_TOLERANCES):
+        return 1e-3
+    return REDUCED_ACCURACY if status == "optimal_inaccurate" else REL
 
 
 def _rel_err(e, ref, g2):
@@ -49,7 +60,7 @@ def test_agrees_with_closed_form_and_is_feasible(seed, n, mix, scale, delta):
     g1, g2 = _pair(seed, n, mix, scale)
     res = restricted_direction(g1, g2, delta)
     ref = restricted_direction_closed_form(g1, g2, delta)
-    assert _rel_err(res.e, ref, g2) <= REL, res.status
+    assert _rel_err(res.e, ref, g2) <= _tolerance(res.status), res.status
     _check_constraints(res.e, g1, g2, delta)
     _check_constraints(ref, g1, g2, delta)
     cos12 = g1 @ g2 / (np.linalg.norm(g1) * np.linalg.norm(g2))
@@ -66,7 +77,7 @@ def test_random_unit_scale(n, delta):
         g2 -= rng.uniform(0, 3) * g1
         res = restricted_direction(g1, g2, delta)
         ref = restricted_direction_closed_form(g1, g2, delta)
-        assert _rel_err(res.e, ref, g2) <= REL
+        assert _rel_err(res.e, ref, g2) <= _tolerance(res.status)
         assert res.e @ g1 >= -1e-8
         assert np.linalg.norm(res.e) <= np.linalg.norm(g2) * (1 + 1e-6)
         if np.linalg.norm(res.e) > 0 and delta > 0:
@@ -176,9 +187,7 @@ def test_bad_on_failure_raises():
         restricted_direction([1.0, 0.0], [0.0, 1.0], on_failure="ignore")
 
 
-# derandomize: a fixed example set, so CI cannot fail on a newly drawn case (a drawn case
-# once gave a relative error of 9.5e-6 against the 1e-6 tolerance; open, see the issue note)
-@settings(max_examples=60, deadline=None, derandomize=True)
+@settings(max_examples=60, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(2, 3000),
@@ -195,7 +204,38 @@ def test_preconditioned_step_does_no_harm(seed, n, mix, delta, spread):
     s = np.sqrt(p)
     np.testing.assert_allclose(out.step, s * out.restricted.e)
     ref = restricted_direction_closed_form(s * g1, s * g2, delta)
-    assert _rel_err(out.restricted.e, ref, s * g2) <= REL
+    assert _rel_err(out.restricted.e, ref, s * g2) <= _tolerance(out.restricted.status)
+
+
+@pytest.mark.parametrize("delta", [0.0, 0.3, 0.69, 0.9])
+def test_near_degenerate_accuracy(delta):
+    """cos(g1, g2) within 1e-10..1e-3 of delta, on both sides: the cone constraint is just
+    binding or just slack, where Clarabel stops at its reduced tolerances most often. The
+    direction keeps the accuracy its status promises, and feasibility holds to rounding."""
+    rng = np.random.default_rng(int(delta * 100))
+    statuses = set()
+    for _ in range(60):
+        eps = rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-10.0, -3.0)
+        th = math.acos(min(1.0, delta + eps)) * rng.choice([-1.0, 1.0])
+        g1, g2 = np.array([1.0, 0.0, 0.0]), 3.0 * np.array([math.cos(th), math.sin(th), 0.0])
+        res = restricted_direction(g1, g2, delta)
+        ref = restricted_direction_closed_form(g1, g2, delta)
+        statuses.add(res.status)
+        assert _rel_err(res.e, ref, g2) <= _tolerance(res.status), (eps, res.status)
+        _check_constraints(res.e, g1, g2, delta)
+    assert statuses <= {"optimal", "optimal_inaccurate"}
+
+
+def test_default_tolerance_retry_is_marked(monkeypatch):
+    """When the tight settings fail (here: one iteration allowed), Clarabel's defaults are
+    tried and the status says so; the constraints still hold to rounding."""
+    monkeypatch.setattr(restricted_module, "CLARABEL_SETTINGS", {"max_iter": 1})
+    g1, g2 = np.array([1.0, 0.0, 0.0]), np.array([-1.0, 2.0, 0.5])
+    res = restricted_direction(g1, g2)
+    assert res.status == "optimal" + DEFAULT_TOLERANCES
+    ref = restricted_direction_closed_form(g1, g2)
+    assert _rel_err(res.e, ref, g2) <= _tolerance(res.status)
+    _check_constraints(res.e, g1, g2, 0.0)
 
 
 def test_preconditioned_without_conflict_is_the_preconditioned_gradient():

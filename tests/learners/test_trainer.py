@@ -10,6 +10,7 @@ import torch
 
 import learners
 from learners.config import TrainConfig
+from learners.restricted import DEFAULT_TOLERANCES
 from learners.trainer import Trainer
 
 SMALL = dict(actor_hidden=(64, 64), critic_hidden=(64, 64), batch_size=64, num_envs=8)
@@ -132,7 +133,8 @@ def test_stage2_applied_step_does_no_harm(stage2_step):
     active = log[log["active"] == 1]
     # Where the constraint binds, the applied step is orthogonal to g1 (to rounding).
     assert active["cos_step_g1"].abs().max() < 1e-6
-    assert set(log["restricted_status"]) <= {"optimal", "optimal_inaccurate"} | {
+    solved = {"optimal", "optimal_inaccurate"}
+    assert set(log["restricted_status"]) <= solved | {s + DEFAULT_TOLERANCES for s in solved} | {
         f"degenerate:{c}" for c in ("g1_zero", "g2_zero", "parallel", "antiparallel")
     }
 
