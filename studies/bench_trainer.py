@@ -1,0 +1,115 @@
+"""Benchmark of one training update, phase by phase: where a training's wall time goes.
+
+    python -m studies.bench_trainer [--env safenav/AUV2D-v0] [--run DIR] [--updates 100]
+                                   [--fill 5000]
+
+Builds the trainer of a configuration (a run directory's ``config.json`` with ``--run``,
+else the defaults for ``--env``), fills its replay buffer with random-action steps and
+times, in one process and interleaved phase by phase, ``--updates`` updates of the critics
+alone, of Stage 1 (critics and the SAC actor step on Q1) and of Stage 2 (critics, both
+actor gradients and Eq. (3); its solve time is the trainer's own ``solve_s`` counter).
+Prints median milliseconds per update, the ratios between the phases, and what the
+configuration's update count costs at these rates (its env steps at
+``updates_per_step / num_envs`` updates each; collection is not included). Timings follow
+the machine's load: run it alone and read the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from learners.config import TrainConfig
+from learners.trainer import Trainer
+
+
+def load_config(run: str | None, env_id: str) -> TrainConfig:
+    """The run's TrainConfig (its ``config.json``), or the defaults for ``env_id``."""
+    if run is None:
+        return TrainConfig(env_id=env_id, method="cac")
+    path = Path(run) / "config.json"
+    if not path.is_file():
+        raise SystemExit(f"--run {run}: no config.json there (a training run directory has one)")
+    d = json.loads(path.read_text())
+    d["env_kwargs"] = {k: tuple(v) if isinstance(v, list) else v
+                       for k, v in d.get("env_kwargs", {}).items()}
+    for k in ("actor_hidden", "critic_hidden"):
+        d[k] = tuple(d[k])
+    return TrainConfig(**d)
+
+
+def updates_per_phase(cfg: TrainConfig) -> dict[str, int]:
+    """The trainer's update count in each phase (its schedule in ``Trainer.train``), and
+    Stage 2's critic warm-up (``"warmup"``, critics only) apart."""
+    out, first, e = {}, True, cfg.num_envs
+    for phase, n in cfg.stage_steps():
+        # vector steps whose env-step count reaches learning_starts (first phase only)
+        k0 = max(-(-cfg.learning_starts // e), 1) if first else 1
+        out[phase] = int(cfg.updates_per_step * max(n // e - k0 + 1, 0))
+        first = False
+    if "stage2" in out:
+        out["warmup"] = cfg.stage2_critic_warmup
+    return out
+
+
+def time_updates(tr: Trainer, phase_index: int, n: int, actor: bool) -> tuple[float, float]:
+    """Median wall seconds per update and mean Eq. (3) solve seconds per update."""
+    tr.phase_index = phase_index
+    for _ in range(5):  # warm-up: allocations, the solver's first build
+        tr.update(actor=actor)
+    walls, solve0 = [], tr.timing["solve_s"]
+    for _ in range(n):
+        t = time.perf_counter()
+        tr.update(actor=actor)
+        walls.append(time.perf_counter() - t)
+    return float(np.median(walls)), (tr.timing["solve_s"] - solve0) / n
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="safenav/AUV2D-v0")
+    ap.add_argument("--run", help="a training run directory: benchmark its configuration")
+    ap.add_argument("--updates", type=int, default=100, help="timed updates per phase")
+    ap.add_argument("--fill", type=int, default=5_000,
+                    help="random-action transitions in the buffer first (at least a batch)")
+    args = ap.parse_args(argv)
+    if args.updates < 1:
+        raise SystemExit("--updates must be at least 1")
+    cfg = load_config(args.run, args.env)
+    if not cfg.two_stage:
+        raise SystemExit(f"method {cfg.method!r} has no Stage 2; benchmark a cac run")
+    if args.fill < cfg.batch_size:
+        raise SystemExit(f"--fill must be at least the batch size, {cfg.batch_size}")
+    tr = Trainer(cfg, None, progress=False)
+    while tr.buffer.size < args.fill:
+        tr.collect(random_actions=True)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"{cfg.env_id} {cfg.method}: batch {cfg.batch_size}, actor {list(cfg.actor_hidden)}, "
+          f"critics {list(cfg.critic_hidden)} (twin), torch threads {cfg.torch_threads}, "
+          f"stage-2 step {cfg.stage2_step}; {os.cpu_count()} CPUs, load average {load:.1f}")
+    rows = []
+    for _ in range(2):  # two interleaved rounds; the second is reported
+        rows = [
+            ("critics only", *time_updates(tr, 0, args.updates, actor=False)),
+            ("stage 1", *time_updates(tr, 0, args.updates, actor=True)),
+            ("stage 2", *time_updates(tr, 1, args.updates, actor=True)),
+        ]
+    base = rows[0][1]
+    print(f"{'update':>13} {'ms/update':>10} {'x critics':>10} {'Eq. (3) ms':>11}")
+    for name, wall, solve in rows:
+        print(f"{name:>13} {wall * 1e3:10.1f} {wall / base:10.2f} {solve * 1e3:11.2f}")
+    counts = updates_per_phase(cfg)
+    per = {"warmup": rows[0][1], "stage1": rows[1][1], "stage2": rows[2][1]}
+    total = sum(counts[p] * per[p] for p in counts)
+    parts = ", ".join(f"{p} {counts[p]:,} updates x {per[p] * 1e3:.1f} ms" for p in counts)
+    print(f"this configuration ({cfg.steps:,} env steps): {parts} = {total / 60:.1f} min "
+          f"of updates (collection not included)")
+
+
+if __name__ == "__main__":
+    main()
