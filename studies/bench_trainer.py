@@ -5,9 +5,10 @@
 
 Builds the trainer of a configuration (a run directory's ``config.json`` with ``--run``,
 else the defaults for ``--env``), fills its replay buffer with random-action steps and
-times, in one process and interleaved phase by phase, ``--updates`` updates of the critics
-alone, of Stage 1 (critics and the SAC actor step on Q1) and of Stage 2 (critics, both
-actor gradients and Eq. (3); its solve time is the trainer's own ``solve_s`` counter).
+times, in one process and phase by phase, ``--updates`` updates of each phase's critics
+alone (Stage 1: Q1; Stage 2: Q1 and Q2) and of the whole update (Stage 1: with the SAC
+actor step on Q1; Stage 2: with both actor gradients and Eq. (3), whose solve time is the
+trainer's own ``solve_s`` counter).
 Prints median milliseconds per update, the ratios between the phases, and what the
 configuration's update count costs at these rates (its env steps at
 ``updates_per_step / num_envs`` updates each; collection is not included). Timings follow
@@ -95,16 +96,19 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for _ in range(2):  # two interleaved rounds; the second is reported
         rows = [
-            ("critics only", *time_updates(tr, 0, args.updates, actor=False)),
+            ("S1 critics", *time_updates(tr, 0, args.updates, actor=False)),
             ("stage 1", *time_updates(tr, 0, args.updates, actor=True)),
+            ("S2 critics", *time_updates(tr, 1, args.updates, actor=False)),
             ("stage 2", *time_updates(tr, 1, args.updates, actor=True)),
         ]
     base = rows[0][1]
-    print(f"{'update':>13} {'ms/update':>10} {'x critics':>10} {'Eq. (3) ms':>11}")
+    print("S1 critics: the Stage-1 critic update alone (Q1); S2 critics: Stage 2's (Q1 and "
+          "Q2; also the critic warm-up); stage 1 / 2: the whole update with the actor step")
+    print(f"{'update':>11} {'ms/update':>10} {'x S1 critics':>13} {'Eq. (3) ms':>11}")
     for name, wall, solve in rows:
-        print(f"{name:>13} {wall * 1e3:10.1f} {wall / base:10.2f} {solve * 1e3:11.2f}")
+        print(f"{name:>11} {wall * 1e3:10.1f} {wall / base:13.2f} {solve * 1e3:11.2f}")
     counts = updates_per_phase(cfg)
-    per = {"warmup": rows[0][1], "stage1": rows[1][1], "stage2": rows[2][1]}
+    per = {"stage1": rows[1][1], "warmup": rows[2][1], "stage2": rows[3][1]}
     total = sum(counts[p] * per[p] for p in counts)
     parts = ", ".join(f"{p} {counts[p]:,} updates x {per[p] * 1e3:.1f} ms" for p in counts)
     print(f"this configuration ({cfg.steps:,} env steps): {parts} = {total / 60:.1f} min "

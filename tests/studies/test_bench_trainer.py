@@ -22,7 +22,7 @@ def test_update_count_matches_the_shipped_runs(run):
 def test_tiny_benchmark_prints_every_phase(capsys):
     main(["--env", "safenav/Nav2D-v0", "--updates", "2", "--fill", "300"])
     out = capsys.readouterr().out
-    for name in ("critics only", "stage 1", "stage 2", "min of updates"):
+    for name in ("S1 critics", "stage 1", "S2 critics", "stage 2", "min of updates"):
         assert name in out
 
 
