@@ -94,6 +94,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_explore_ema.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_anneal.toml --train-missing --workers 2
 	for s in 7 8 9; do $(VPY) -m learners.averaging "results/auv_anneal/policies/AUV2D-v0/seed $$s/cac" || exit 1; done
+	$(VPY) -m studies.select "results/auv_anneal/policies/AUV2D-v0/seed 7/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_anneal.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml --train-missing --workers 1
