@@ -277,13 +277,14 @@ def restricted_direction_closed_form(g1, g2, delta: float = 0.0) -> np.ndarray:
 # reports "optimal_inaccurate", which is accepted and passed on in the status. Where that
 # happens most is near degenerate complementarity: cos(g1, g2) within ~1e-5 of delta, so
 # that the cone constraint is just binding with a multiplier near 0; there the direction
-# agrees with the closed form to ~1e-5 of ||g2|| (REDUCED_ACCURACY; the test
-# `test_near_degenerate_accuracy` measures it), against ~4e-7 for "optimal". Feasibility,
-# and so e . g1 >= 0, is restored to rounding whatever the status (`_make_feasible`).
-# Such solves are rare in training (2 of 55,505 restricted Stage-2 steps of one AUV2D run).
+# agrees with the closed form only to REDUCED_ACCURACY of ||g2||, against 1e-6 for
+# "optimal" (`test_near_degenerate_accuracy` checks both bounds). Feasibility, and so
+# e . g1 >= 0, is restored to rounding whatever the status (`_make_feasible`). Such solves
+# are rare in training (count the `restricted_status` column of a run's log.csv).
 # A stricter reduced tolerance (1e-10) made ~1% of solves fail outright. If the tight
 # settings fail, Clarabel's defaults are tried and the status says so
-# (":default_tolerances", agreement ~1e-4).
+# (":default_tolerances"; their 1e-8 gap gives the ~1e-5 agreement above, worse near
+# degeneracy).
 CLARABEL_SETTINGS = {
     "tol_gap_abs": 1e-13,
     "tol_gap_rel": 1e-13,

@@ -18,13 +18,12 @@ the machine's load: run it alone and read the ratios.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
+from learners.averaging import run_config
 from learners.config import TrainConfig
 from learners.trainer import Trainer
 
@@ -33,15 +32,10 @@ def load_config(run: str | None, env_id: str) -> TrainConfig:
     """The run's TrainConfig (its ``config.json``), or the defaults for ``env_id``."""
     if run is None:
         return TrainConfig(env_id=env_id, method="cac")
-    path = Path(run) / "config.json"
-    if not path.is_file():
-        raise SystemExit(f"--run {run}: no config.json there (a training run directory has one)")
-    d = json.loads(path.read_text())
-    d["env_kwargs"] = {k: tuple(v) if isinstance(v, list) else v
-                       for k, v in d.get("env_kwargs", {}).items()}
-    for k in ("actor_hidden", "critic_hidden"):
-        d[k] = tuple(d[k])
-    return TrainConfig(**d)
+    try:
+        return TrainConfig.from_dict(run_config(run))
+    except FileNotFoundError as e:
+        raise SystemExit(f"--run: {e}") from None
 
 
 def updates_per_phase(cfg: TrainConfig) -> dict[str, int]:

@@ -11,7 +11,9 @@ PRETRAINED = Path(__file__).resolve().parents[2] / "learners" / "pretrained"
 
 
 @pytest.mark.parametrize(
-    "run", sorted(p.parent for p in PRETRAINED.glob("*/*/summary.json")), ids=lambda p: p.name
+    "run",
+    sorted(p.parent for p in PRETRAINED.glob("*/*/summary.json")),
+    ids=lambda p: f"{p.parent.name}/{p.name}",
 )
 def test_update_count_matches_the_shipped_runs(run):
     """The projected update count is the trainer's: every shipped run's summary agrees."""
