@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from studies.bench_trainer import load_config, main, updates_per_phase
+from studies.bench_trainer import load_config, main, updates_per_phase, with_overrides
 
 PRETRAINED = Path(__file__).resolve().parents[2] / "learners" / "pretrained"
 
@@ -39,3 +39,29 @@ def test_tiny_benchmark_prints_every_phase(capsys):
 def test_bad_arguments_are_refused(argv, match):
     with pytest.raises(SystemExit, match=match):
         main(argv)
+
+
+def test_override_benchmarks_both_configurations(capsys):
+    main(["--env", "safenav/Nav2D-v0", "--updates", "2", "--fill", "300",
+          "--set", "critic_hidden=[32, 32]", "--set", "batch_size=64"])
+    out = capsys.readouterr().out
+    assert "critics [256, 256, 256]" in out and "critics [32, 32]" in out
+    assert "batch 64" in out
+    assert "x the first configuration's update time" in out
+
+
+def test_overrides_are_parsed_as_json():
+    cfg = with_overrides(load_config(None, "safenav/Nav2D-v0"),
+                         ["critic_hidden=[64,64]", "torch_threads=2", "task_reward=dense"])
+    assert cfg.critic_hidden == (64, 64) and cfg.torch_threads == 2
+    assert cfg.task_reward == "dense"
+
+
+@pytest.mark.parametrize(
+    ("sets", "match"),
+    [(["critic_hidden"], "FIELD=VALUE"), (["no_such_field=1"], "no_such_field"),
+     (["batch_size=0"], "batch_size")],
+)
+def test_bad_overrides_are_refused(sets, match):
+    with pytest.raises(SystemExit, match=match):
+        with_overrides(load_config(None, "safenav/Nav2D-v0"), sets)
