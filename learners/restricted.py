@@ -283,8 +283,7 @@ def restricted_direction_closed_form(g1, g2, delta: float = 0.0) -> np.ndarray:
 # are rare in training (count the `restricted_status` column of a run's log.csv).
 # A stricter reduced tolerance (1e-10) made ~1% of solves fail outright. If the tight
 # settings fail, Clarabel's defaults are tried and the status says so
-# (":default_tolerances"; their 1e-8 gap gives the ~1e-5 agreement above, worse near
-# degeneracy).
+# (":default_tolerances"; the tests hold such solves to 1e-3 of ||g2||).
 CLARABEL_SETTINGS = {
     "tol_gap_abs": 1e-13,
     "tol_gap_rel": 1e-13,

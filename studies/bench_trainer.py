@@ -57,9 +57,9 @@ def with_overrides(cfg: TrainConfig, sets: list[str]) -> TrainConfig:
             value = json.loads(text)
         except json.JSONDecodeError:
             value = text
-        changes[name] = tuple(value) if isinstance(value, list) else value
+        changes[name] = value
     try:
-        return dataclasses.replace(cfg, **changes)
+        return TrainConfig.from_dict({**dataclasses.asdict(cfg), **changes})
     except (TypeError, ValueError) as e:
         raise SystemExit(f"--set: {e}") from None
 
