@@ -1,0 +1,270 @@
+"""Across training seeds: how often a recipe meets its targets, and its mean over runs.
+
+    python -m studies.seeds STUDY_DIR [STUDY_DIR ...] [--variant REGEX]
+                            [--success-target 0.90] [--collision-target 0.05]
+                            [--out DIR] [--boot 10000] [--seed 0]
+
+A study's table gives one row per variant with 95% intervals over its evaluation
+episodes; when each variant is one training run of a recipe (``variant = "seed 12"``), those
+intervals say nothing about the next training run. This entry point reads the
+``episodes.csv`` of one or more study directories, keeps the variants whose name matches
+``--variant`` (by default ``^seed \\d+$``: the final policies of ``auv_anneal.toml`` and
+``auv_small.toml``), and reports, per (env, method) and study directory (each directory
+one recipe), and pooled over the directories when there are several:
+
+- one row per run: success and collision with Wilson intervals over its episodes, and
+  whether its point estimates meet the targets;
+- the runs meeting the success target, the collision target and both, ``k / n`` with a
+  Wilson interval over runs (the probability that one more training run meets them);
+- the mean success and collision over runs with a two-level percentile bootstrap interval
+  (resample the runs, then each chosen run's episodes), so both the spread between training
+  runs and each run's evaluation noise widen it; with a handful of runs it is a rough
+  interval, and it is reported with the run count;
+- the worst run (lowest success, highest collision).
+
+Every run of a group must have been evaluated on the same scenes (the same ``seed`` column
+values); otherwise their rates are not comparable and the command stops, naming the runs.
+Runs are labelled ``<study directory name>/<variant>``. ``--out`` writes ``seeds.csv`` (one
+row per run), ``summary.csv`` (one per group) and ``seeds.md`` (both tables) there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from safenav.metrics import wilson_interval
+from studies.store import atomic_write, atomic_write_text
+
+__all__ = ["SeedsError", "load_runs", "run_table", "summarize_runs", "two_level_bootstrap"]
+
+DEFAULT_VARIANT = r"^seed \d+$"
+OUTCOMES = ("success", "collision", "timeout")
+
+
+class SeedsError(ValueError):
+    """Bad input to :mod:`studies.seeds`; the message says what to fix."""
+
+
+@dataclass(frozen=True)
+class Targets:
+    success: float | None = None  # success rate >= this
+    collision: float | None = None  # collision rate <= this
+
+
+def load_runs(dirs, variant: str = DEFAULT_VARIANT) -> pd.DataFrame:
+    """Episode rows of the variants matching ``variant`` in each study directory, with a
+    ``run`` column ``<directory name>/<variant>``."""
+    try:
+        pattern = re.compile(variant)
+    except re.error as e:
+        raise SeedsError(f"--variant {variant!r} is not a regular expression: {e}") from None
+    frames = []
+    for d in map(Path, dirs):
+        path = d / "episodes.csv"
+        if not path.is_file():
+            raise SeedsError(f"{path} does not exist: pass a study's output directory "
+                             "(one holding episodes.csv), e.g. results/auv_small")
+        rows = pd.read_csv(path)
+        missing = {"env", "method", "variant", "seed", "outcome"} - set(rows.columns)
+        if missing:
+            raise SeedsError(f"{path} lacks the columns {sorted(missing)}: is it a study's "
+                             "episodes.csv?")
+        rows["variant"] = rows["variant"].fillna("").astype(str)
+        keep = rows["variant"].map(lambda v: pattern.search(v) is not None)
+        if not keep.any():
+            names = sorted(set(rows["variant"]))
+            raise SeedsError(f"no variant of {path} matches --variant {variant!r}; its "
+                             f"variants: {names}")
+        rows = rows[keep].copy()
+        rows["study"] = d.resolve().name
+        rows["run"] = rows["study"] + "/" + rows["variant"]
+        frames.append(rows)
+    runs = pd.concat(frames, ignore_index=True)
+    for (env, method), g in runs.groupby(["env", "method"], sort=False):
+        scenes = {run: frozenset(r["seed"]) for run, r in g.groupby("run", sort=False)}
+        first, ref = next(iter(scenes.items()))
+        differ = [run for run, s in scenes.items() if s != ref]
+        if differ:
+            raise SeedsError(f"{env} {method}: runs {differ} were evaluated on other scenes "
+                             f"than {first}; compare runs evaluated on the same seeds")
+    return runs
+
+
+def _counts(g: pd.DataFrame) -> np.ndarray:
+    return np.array([(g["outcome"] == o).sum() for o in OUTCOMES], dtype=np.int64)
+
+
+def run_table(runs: pd.DataFrame, targets: Targets = Targets()) -> pd.DataFrame:
+    """One row per run: episodes, rates with Wilson intervals, and the targets it meets."""
+    out = []
+    for (env, method, study, run), g in runs.groupby(["env", "method", "study", "run"],
+                                                     sort=False):
+        k, n = _counts(g), len(g)
+        row = {"env": env, "method": method, "study": study, "run": run, "episodes": n}
+        for name, ki in zip(OUTCOMES, k, strict=True):
+            lo, hi = wilson_interval(int(ki), n)
+            row.update({name: ki / n, f"{name}_lo": lo, f"{name}_hi": hi})
+        row.update(_meets(row["success"], row["collision"], targets))
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _meets(success: float, collision: float, targets: Targets) -> dict:
+    out = {}
+    if targets.success is not None:
+        out["meets_success"] = bool(success >= targets.success)
+    if targets.collision is not None:
+        out["meets_collision"] = bool(collision <= targets.collision)
+    if len(out) == 2:
+        out["meets_both"] = out["meets_success"] and out["meets_collision"]
+    return out
+
+
+def two_level_bootstrap(counts: np.ndarray, rng: np.random.Generator, n_boot: int = 10000,
+                        level: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
+    """Percentile interval of the mean outcome rates over runs.
+
+    ``counts`` is ``(runs, outcomes)``: each run's episode count per outcome. A replicate
+    draws ``runs`` runs with replacement, then for each draw that run's episodes with
+    replacement (a multinomial of its episode count and observed rates, drawn afresh for
+    every draw, so a run drawn twice is resampled twice), and averages the rates. Returns
+    ``(lo, hi)``, one entry per outcome."""
+    counts = np.asarray(counts, dtype=np.int64)
+    if counts.ndim != 2 or len(counts) == 0:
+        raise SeedsError("need counts of shape (runs, outcomes) with at least one run")
+    n = counts.sum(axis=1)
+    if (n <= 0).any():
+        raise SeedsError("every run needs at least one episode")
+    p = counts / n[:, None]
+    r = len(counts)
+    idx = rng.integers(0, r, size=(n_boot, r))
+    rates = np.empty((n_boot, r, counts.shape[1]))
+    for j in range(r):
+        at = idx == j
+        draws = rng.multinomial(n[j], p[j], size=int(at.sum()))
+        rates[at] = draws / n[j]
+    boots = rates.mean(axis=1)
+    lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2], axis=0)
+    return lo, hi
+
+
+def summarize_runs(table: pd.DataFrame, runs: pd.DataFrame, targets: Targets = Targets(),
+                   n_boot: int = 10000, seed: int = 0) -> pd.DataFrame:
+    """One row per (env, method, study), and per (env, method) over all studies (``study``
+    = ``"all"``) where there are several: target counts over runs, means with two-level
+    intervals, and the worst run."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for (env, method), t_all in table.groupby(["env", "method"], sort=False):
+        studies = list(dict.fromkeys(t_all["study"]))
+        groups = [(st, t_all[t_all["study"] == st]) for st in studies]
+        if len(studies) > 1:
+            groups.append(("all", t_all))
+        for study, t in groups:
+            g = runs[runs["run"].isin(set(t["run"])) & (runs["env"] == env)
+                     & (runs["method"] == method)]
+            counts = np.stack([_counts(r) for _, r in g.groupby("run", sort=False)])
+            lo, hi = two_level_bootstrap(counts, rng, n_boot)
+            row = {"env": env, "method": method, "study": study, "runs": len(t)}
+            for i, name in enumerate(OUTCOMES):
+                row.update({f"mean_{name}": float(t[name].mean()),
+                            f"mean_{name}_lo": float(lo[i]), f"mean_{name}_hi": float(hi[i])})
+            row["worst_success"] = float(t["success"].min())
+            row["worst_collision"] = float(t["collision"].max())
+            for key in ("meets_success", "meets_collision", "meets_both"):
+                if key in t:
+                    k = int(t[key].sum())
+                    klo, khi = wilson_interval(k, len(t))
+                    row.update({key: k, f"{key}_lo": klo, f"{key}_hi": khi})
+            out.append(row)
+    return pd.DataFrame(out)
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def to_markdown(table: pd.DataFrame, summary: pd.DataFrame) -> str:
+    """The run table and the summary as two markdown tables."""
+    lines = ["| env | method | run | episodes | success % | collision % | meets |",
+             "|---|---|---|---|---|---|---|"]
+    for _, r in table.iterrows():
+        meets = ", ".join(k.removeprefix("meets_") for k in ("meets_success", "meets_collision")
+                          if bool(r.get(k, False))) or "-"
+        lines.append(f"| {r['env']} | {r['method']} | {r['run']} | {r['episodes']} | "
+                     f"{_pct(r['success'])} [{_pct(r['success_lo'])}, {_pct(r['success_hi'])}]"
+                     f" | {_pct(r['collision'])} [{_pct(r['collision_lo'])}, "
+                     f"{_pct(r['collision_hi'])}] | {meets} |")
+    lines += ["", "| env | method | study | runs | mean success % | mean collision % "
+              "| worst success % | worst collision % | meet success | meet collision | meet both |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for _, r in summary.iterrows():
+        cells = []
+        for key in ("meets_success", "meets_collision", "meets_both"):
+            cells.append(f"{r[key]} / {r['runs']} [{_pct(r[key + '_lo'])}, "
+                         f"{_pct(r[key + '_hi'])}]" if key in r else "-")
+        lines.append(
+            f"| {r['env']} | {r['method']} | {r['study']} | {r['runs']} | "
+            f"{_pct(r['mean_success'])} "
+            f"[{_pct(r['mean_success_lo'])}, {_pct(r['mean_success_hi'])}] | "
+            f"{_pct(r['mean_collision'])} [{_pct(r['mean_collision_lo'])}, "
+            f"{_pct(r['mean_collision_hi'])}] | {_pct(r['worst_success'])} | "
+            f"{_pct(r['worst_collision'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _rate_arg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= x <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text} is a rate: give it in [0, 1] (0.9, not 90)")
+    return x
+
+
+def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    ap = argparse.ArgumentParser(prog="python -m studies.seeds", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dirs", nargs="+", metavar="STUDY_DIR", help="study output directories")
+    ap.add_argument("--variant", default=DEFAULT_VARIANT,
+                    help=f"regular expression on variant names (default {DEFAULT_VARIANT!r})")
+    ap.add_argument("--success-target", type=_rate_arg, default=None,
+                    help="a run meets the success target when its success rate >= this")
+    ap.add_argument("--collision-target", type=_rate_arg, default=None,
+                    help="a run meets the collision target when its collision rate <= this")
+    ap.add_argument("--out", default=None, help="write seeds.csv, summary.csv, seeds.md here")
+    ap.add_argument("--boot", type=int, default=10000, help="bootstrap replicates")
+    ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    args = ap.parse_args(argv)
+    if args.boot < 100:
+        ap.error(f"--boot {args.boot}: use at least 100 replicates")
+    targets = Targets(args.success_target, args.collision_target)
+    try:
+        runs = load_runs(args.dirs, args.variant)
+    except SeedsError as e:
+        sys.exit(f"studies.seeds: {e}")
+    table = run_table(runs, targets)
+    summary = summarize_runs(table, runs, targets, args.boot, args.seed)
+    text = to_markdown(table, summary)
+    print(text, end="")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        for name, df in (("seeds.csv", table), ("summary.csv", summary)):
+            with atomic_write(out / name) as f:
+                df.to_csv(f, index=False)
+        atomic_write_text(out / "seeds.md", text)
+        print(f"wrote {out}/seeds.csv, summary.csv, seeds.md")
+    return table, summary
+
+
+if __name__ == "__main__":
+    main()
