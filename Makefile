@@ -104,6 +104,7 @@ results: $(STAMP)
 	for s in 10 11 12 13; do $(VPY) -m learners.averaging "results/auv_small/policies/AUV2D-v0/seed $$s/cac" || exit 1; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_small.toml
 	$(VPY) -m studies.collisions results/auv_small
+	$(VPY) -m studies.ablations --config studies/configs/auv_small_fast.toml --train-missing --workers 1
 	$(VPY) -m studies.seeds results/auv_anneal results/auv_small --success-target 0.9 --collision-target 0.05 --out results/auv_anneal_runs
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
