@@ -41,6 +41,7 @@ import pandas as pd
 
 from safenav.metrics import wilson_interval
 from studies.store import atomic_write, atomic_write_text
+from studies.tables import fmt_rate, rate_cell
 
 __all__ = ["SeedsError", "load_runs", "run_table", "summarize_runs", "two_level_bootstrap"]
 
@@ -97,20 +98,14 @@ def load_runs(dirs, variant: str = DEFAULT_VARIANT) -> pd.DataFrame:
     return runs
 
 
-def _counts(g: pd.DataFrame) -> np.ndarray:
-    return np.array([(g["outcome"] == o).sum() for o in OUTCOMES], dtype=np.int64)
-
-
 def run_table(runs: pd.DataFrame, targets: Targets = Targets()) -> pd.DataFrame:
     """One row per run: episodes, rates with Wilson intervals, and the targets it meets."""
     out = []
     for (env, method, study, run), g in runs.groupby(["env", "method", "study", "run"],
                                                      sort=False):
-        k, n = _counts(g), len(g)
-        row = {"env": env, "method": method, "study": study, "run": run, "episodes": n}
-        for name, ki in zip(OUTCOMES, k, strict=True):
-            lo, hi = wilson_interval(int(ki), n)
-            row.update({name: ki / n, f"{name}_lo": lo, f"{name}_hi": hi})
+        row = {"env": env, "method": method, "study": study, "run": run, "episodes": len(g)}
+        for name in OUTCOMES:
+            row.update(rate_cell(g["outcome"], name))
         row.update(_meets(row["success"], row["collision"], targets))
         out.append(row)
     return pd.DataFrame(out)
@@ -155,11 +150,10 @@ def two_level_bootstrap(counts: np.ndarray, rng: np.random.Generator, n_boot: in
     return lo, hi
 
 
-def summarize_runs(table: pd.DataFrame, runs: pd.DataFrame, targets: Targets = Targets(),
-                   n_boot: int = 10000, seed: int = 0) -> pd.DataFrame:
-    """One row per (env, method, study), and per (env, method) over all studies (``study``
-    = ``"all"``) where there are several: target counts over runs, means with two-level
-    intervals, and the worst run."""
+def summarize_runs(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> pd.DataFrame:
+    """One row per (env, method, study) of :func:`run_table`'s rows, and per (env, method)
+    over all studies (``study`` = ``"all"``) where there are several: target counts over
+    runs, means with two-level intervals, and the worst run."""
     rng = np.random.default_rng(seed)
     out = []
     for (env, method), t_all in table.groupby(["env", "method"], sort=False):
@@ -168,10 +162,9 @@ def summarize_runs(table: pd.DataFrame, runs: pd.DataFrame, targets: Targets = T
         if len(studies) > 1:
             groups.append(("all", t_all))
         for study, t in groups:
-            g = runs[runs["run"].isin(set(t["run"])) & (runs["env"] == env)
-                     & (runs["method"] == method)]
-            counts = np.stack([_counts(r) for _, r in g.groupby("run", sort=False)])
-            lo, hi = two_level_bootstrap(counts, rng, n_boot)
+            # Each run's outcome counts, exact from its rates (k / n) and episode count.
+            counts = np.rint(t[list(OUTCOMES)].to_numpy() * t[["episodes"]].to_numpy())
+            lo, hi = two_level_bootstrap(counts.astype(np.int64), rng, n_boot)
             row = {"env": env, "method": method, "study": study, "runs": len(t)}
             for i, name in enumerate(OUTCOMES):
                 row.update({f"mean_{name}": float(t[name].mean()),
@@ -198,10 +191,10 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame) -> str:
     for _, r in table.iterrows():
         meets = ", ".join(k.removeprefix("meets_") for k in ("meets_success", "meets_collision")
                           if bool(r.get(k, False))) or "-"
+        rates = " | ".join(fmt_rate(r[o], r[f"{o}_lo"], r[f"{o}_hi"])
+                           for o in ("success", "collision"))
         lines.append(f"| {r['env']} | {r['method']} | {r['run']} | {r['episodes']} | "
-                     f"{_pct(r['success'])} [{_pct(r['success_lo'])}, {_pct(r['success_hi'])}]"
-                     f" | {_pct(r['collision'])} [{_pct(r['collision_lo'])}, "
-                     f"{_pct(r['collision_hi'])}] | {meets} |")
+                     f"{rates} | {meets} |")
     lines += ["", "| env | method | study | runs | mean success % | mean collision % "
               "| worst success % | worst collision % | meet success | meet collision | meet both |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -212,10 +205,9 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame) -> str:
                          f"{_pct(r[key + '_hi'])}]" if key in r else "-")
         lines.append(
             f"| {r['env']} | {r['method']} | {r['study']} | {r['runs']} | "
-            f"{_pct(r['mean_success'])} "
-            f"[{_pct(r['mean_success_lo'])}, {_pct(r['mean_success_hi'])}] | "
-            f"{_pct(r['mean_collision'])} [{_pct(r['mean_collision_lo'])}, "
-            f"{_pct(r['mean_collision_hi'])}] | {_pct(r['worst_success'])} | "
+            + " | ".join(fmt_rate(r[f"mean_{o}"], r[f"mean_{o}_lo"], r[f"mean_{o}_hi"])
+                         for o in ("success", "collision"))
+            + f" | {_pct(r['worst_success'])} | "
             f"{_pct(r['worst_collision'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -252,7 +244,7 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     except SeedsError as e:
         sys.exit(f"studies.seeds: {e}")
     table = run_table(runs, targets)
-    summary = summarize_runs(table, runs, targets, args.boot, args.seed)
+    summary = summarize_runs(table, args.boot, args.seed)
     text = to_markdown(table, summary)
     print(text, end="")
     if args.out:

@@ -7,10 +7,12 @@ import pandas as pd
 
 from safenav.metrics import bootstrap_ci, wilson_interval
 
-__all__ = ["display_table", "summarize", "to_latex", "to_markdown"]
+__all__ = ["display_table", "fmt_rate", "rate_cell", "summarize", "to_latex", "to_markdown"]
 
 
-def _rate(outcomes: pd.Series, name: str) -> dict:
+def rate_cell(outcomes: pd.Series, name: str) -> dict:
+    """``{name, name_lo, name_hi}``: the share of ``outcomes`` equal to ``name`` and its 95%
+    Wilson interval."""
     k, n = int((outcomes == name).sum()), len(outcomes)
     lo, hi = wilson_interval(k, n)
     return {f"{name}": k / n if n else float("nan"), f"{name}_lo": lo, f"{name}_hi": hi}
@@ -24,7 +26,7 @@ def summarize(rows: pd.DataFrame, by=("env", "method"), seed: int = 0) -> pd.Dat
         cell = dict(zip(by, key if isinstance(key, tuple) else (key,), strict=True))
         cell["episodes"] = len(g)
         for name in ("success", "collision", "timeout"):
-            cell.update(_rate(g["outcome"], name))
+            cell.update(rate_cell(g["outcome"], name))
         for col in ("spl", "path_length", "min_clearance", "mean_clearance", "cbf_violations",
                     "interventions"):
             cell[col] = float(g[col].mean())
@@ -35,7 +37,8 @@ def summarize(rows: pd.DataFrame, by=("env", "method"), seed: int = 0) -> pd.Dat
     return pd.DataFrame(out)
 
 
-def _fmt_rate(r, lo, hi) -> str:
+def fmt_rate(r, lo, hi) -> str:
+    """A rate and its interval in percent: ``"92.8 [90.2, 94.8]"``."""
     return f"{100 * r:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
@@ -45,9 +48,9 @@ def display_table(summary: pd.DataFrame, by=("env", "method")) -> pd.DataFrame:
     for _, c in summary.iterrows():
         rows.append({
             **{k: c[k] for k in by}, "n": int(c["episodes"]),
-            "success %": _fmt_rate(c["success"], c["success_lo"], c["success_hi"]),
-            "collision %": _fmt_rate(c["collision"], c["collision_lo"], c["collision_hi"]),
-            "timeout %": _fmt_rate(c["timeout"], c["timeout_lo"], c["timeout_hi"]),
+            "success %": fmt_rate(c["success"], c["success_lo"], c["success_hi"]),
+            "collision %": fmt_rate(c["collision"], c["collision_lo"], c["collision_hi"]),
+            "timeout %": fmt_rate(c["timeout"], c["timeout_lo"], c["timeout_hi"]),
             "SPL": f"{c['spl']:.3f}",
             "path m": f"{c['path_length']:.2f}",
             "min clear m": f"{c['min_clearance']:.3f}",

@@ -44,7 +44,7 @@ def test_runs_rates_and_target_counts(tmp_path):
     assert table["meets_both"].to_dict() == {"a/seed 1": True, "a/seed 2": False,
                                              "b/seed 3": True}  # 5% meets "<= 5%"
     assert table.loc["a/seed 2", "success_lo"] < 0.8 < table.loc["a/seed 2", "success_hi"]
-    summaries = summarize_runs(table.reset_index(), runs, targets, n_boot=500)
+    summaries = summarize_runs(table.reset_index(), n_boot=500)
     assert summaries["study"].tolist() == ["a", "b", "all"]
     assert summaries["runs"].tolist() == [2, 1, 3]
     assert summaries["meets_both"].tolist() == [1, 1, 2]
