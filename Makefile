@@ -106,6 +106,8 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/auv_small
 	$(VPY) -m studies.ablations --config studies/configs/auv_small_fast.toml --train-missing --workers 1
 	$(VPY) -m studies.seeds results/auv_anneal results/auv_small --success-target 0.9 --collision-target 0.05 --out results/auv_anneal_runs
+	$(VPY) -m studies.ablations --config studies/configs/auv_ship_select.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_methods.toml --train-missing --workers 2
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
