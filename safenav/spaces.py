@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_spaces", "space_dict"]
+__all__ = ["check_spaces", "deployment_options", "space_dict"]
 
 
 def space_dict(space) -> dict[str, Any]:
@@ -24,9 +24,32 @@ def space_dict(space) -> dict[str, Any]:
     }
 
 
+def deployment_options(expected: dict[str, Any]) -> dict[str, Any] | None:
+    """The environment options a saved policy is meant to be evaluated with, from its
+    record: the training config's ``eval_env_kwargs`` where training used training-only
+    options (e.g. exploring starts), else its ``env_kwargs``; None when unrecorded."""
+    config = expected.get("config") or {}
+    if config.get("eval_env_kwargs") is not None:
+        return dict(config["eval_env_kwargs"])
+    if expected.get("env_kwargs") is not None:
+        return dict(expected["env_kwargs"])
+    return None
+
+
+def _how_to_match(expected: dict[str, Any]) -> str:
+    env_id, options = expected.get("env_id"), deployment_options(expected)
+    if not env_id or options is None:
+        return ""
+    args = "".join(f", {k}={v!r}" for k, v in sorted(options.items()))
+    return (f"; it was made for gymnasium.make({env_id!r}{args})" if options
+            else f"; it was made for gymnasium.make({env_id!r}) with default options")
+
+
 def check_spaces(expected: dict[str, Any], env, source: str = "checkpoint") -> None:
     """Raise ``ValueError`` naming the first difference between ``expected`` (a mapping with
-    ``observation_space`` and ``action_space`` records) and ``env``'s spaces."""
+    ``observation_space`` and ``action_space`` records) and ``env``'s spaces, and, where the
+    record names them (``env_id``, ``env_kwargs``, ``config``), the environment options
+    that give the expected spaces."""
     spec = getattr(env, "spec", None)
     name = spec.id if spec is not None and getattr(spec, "id", None) else type(env).__name__
     for kind, space in (("observation", env.observation_space), ("action", env.action_space)):
@@ -34,12 +57,13 @@ def check_spaces(expected: dict[str, Any], env, source: str = "checkpoint") -> N
         if tuple(space.shape) != tuple(want["shape"]):
             raise ValueError(
                 f"{source} expects {kind} shape {tuple(want['shape'])}, env {name} has "
-                f"{tuple(space.shape)}"
+                f"{tuple(space.shape)}{_how_to_match(expected)}"
             )
         for bound in ("low", "high"):
             w = np.asarray(want[bound], dtype=np.float64)
             h = np.asarray(getattr(space, bound), dtype=np.float64)
             if not np.allclose(w, h, rtol=1e-6, atol=1e-6, equal_nan=True):
                 raise ValueError(
-                    f"{source} expects {kind} {bound} {w.tolist()}, env {name} has {h.tolist()}"
+                    f"{source} expects {kind} {bound} {w.tolist()}, env {name} has "
+                    f"{h.tolist()}{_how_to_match(expected)}"
                 )
