@@ -14,6 +14,7 @@ from learners.checkpoint import (
     certificate,
     load_checkpoint,
     load_critic,
+    make_env,
     pretrained,
 )
 from learners.config import METHODS, TrainConfig
@@ -37,6 +38,7 @@ __all__ = [
     "certificate",
     "load_checkpoint",
     "load_critic",
+    "make_env",
     "preconditioned_restricted_step",
     "pretrained",
     "restricted_direction",

@@ -257,19 +257,44 @@ def certificate(source: str | Path | SafetyCritic, obs, **kwargs) -> np.ndarray:
 
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
-"""Shipped run directories: ``pretrained/<env id with '/' as '__'>/<method>/``."""
+"""Shipped run directories: ``pretrained/<env id with '/' as '__'>/<method>/`` for each
+environment's default recipe, ``pretrained/<env>/<recipe>/<method>/`` for a named one
+(``learners.reproduce.NAMED_RECIPES``)."""
 
 
-def shipped() -> list[tuple[str, str]]:
-    """``(env_id, method)`` of every shipped policy."""
+def _slug(env_id: str) -> str:
+    return env_id.replace("/", "__")
+
+
+def shipped(recipe: str | None = None) -> list[tuple[str, str]]:
+    """``(env_id, method)`` of every shipped policy of the default recipes, or of the named
+    ``recipe``."""
+    pattern = "*/*/policy.npz" if recipe is None else f"*/{recipe}/*/policy.npz"
     out = []
-    for policy in sorted(PRETRAINED_DIR.glob("*/*/policy.npz")):
-        out.append((policy.parent.parent.name.replace("__", "/"), policy.parent.name))
+    for policy in sorted(PRETRAINED_DIR.glob(pattern)):
+        env_dir = policy.parent.parent if recipe is None else policy.parent.parent.parent
+        out.append((env_dir.name.replace("__", "/"), policy.parent.name))
     return out
 
 
-def pretrained(env_id: str, method: str) -> Path:
-    """The shipped run directory (``policy.npz``, ``checkpoint.pt``) for ``env_id``/``method``.
+def shipped_recipes() -> list[tuple[str, str, str]]:
+    """``(env_id, recipe, method)`` of every shipped policy of a named recipe."""
+    return sorted((p.parent.parent.parent.name.replace("__", "/"), p.parent.parent.name,
+                   p.parent.name) for p in PRETRAINED_DIR.glob("*/*/*/policy.npz"))
+
+
+def pretrained_dir(env_id: str, method: str, recipe: str | None = None) -> Path:
+    """Where the shipped ``env_id``/``method`` run of ``recipe`` (None: the default) lives,
+    whether or not it exists."""
+    base = PRETRAINED_DIR / _slug(env_id)
+    return base / method if recipe is None else base / recipe / method
+
+
+def pretrained(env_id: str, method: str, recipe: str | None = None) -> Path:
+    """The shipped run directory (``policy.npz``, ``checkpoint.pt``) for ``env_id``/``method``:
+    of the environment's default recipe, or of the named ``recipe`` (see the README's
+    Learners section; e.g. ``"dvl_annealed"`` on AUV2D, whose policies observe the velocity
+    over ground: make their environment with :func:`make_env`).
 
     Loadable with ``controllers.make("policy", env, checkpoint=path)`` and, for the
     certificate, :func:`load_critic`.
@@ -281,14 +306,37 @@ def pretrained(env_id: str, method: str) -> Path:
 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; known: {METHODS}")
-    d = PRETRAINED_DIR / env_id.replace("/", "__") / method
+    if recipe is not None and (not isinstance(recipe, str) or not recipe.isidentifier()
+                               or recipe in METHODS):
+        raise ValueError(f"recipe must be None (the default) or a recipe name, got {recipe!r}")
+    d = pretrained_dir(env_id, method, recipe)
     if not (d / "policy.npz").is_file():
-        have = ", ".join(f"{e}:{m}" for e, m in shipped()) or "none"
+        have = ", ".join([f"{e}:{m}" for e, m in shipped()]
+                         + [f"{e}:{r}:{m}" for e, r, m in shipped_recipes()]) or "none"
+        flag = "" if recipe is None else f" --recipe {recipe}"
+        what = f"pretrained {method} policy for {env_id}" + (
+            "" if recipe is None else f" of recipe {recipe!r}")
         raise FileNotFoundError(
-            f"no pretrained {method} policy for {env_id} (looked in {d}); shipped: {have}. "
-            f"Train it with `python -m learners.reproduce --env {env_id} --methods {method}`"
+            f"no {what} (looked in {d}); shipped: {have}. Train it with "
+            f"`python -m learners.reproduce --env {env_id}{flag} --methods {method}`"
         )
     return d
+
+
+def make_env(checkpoint: str | Path, **options: Any):
+    """The environment a saved policy was made for: ``gymnasium.make(env_id, **deployment
+    options, **options)``, its id and options read from the policy's metadata (a run
+    directory or a ``policy.npz``). The deployment options are those it is evaluated with
+    (:func:`safenav.spaces.deployment_options`: training-only options such as exploring
+    starts are left out); ``options`` add to or override them."""
+    import gymnasium as gym
+
+    import safenav  # noqa: F401  (registers the environments)
+    from controllers.policy import load_policy
+    from safenav.spaces import deployment_options
+
+    _, meta = load_policy(checkpoint)
+    return gym.make(meta["env_id"], **{**(deployment_options(meta) or {}), **options})
 
 
 _SLIM_KEYS = ("format", "config", "env_id", "env_kwargs", "observation_space", "action_space",

@@ -2,7 +2,9 @@
 
 Each recipe is (environment, method) -> the exact training configuration. For every
 recipe selected, this trains from scratch with :func:`learners.train` into
-``--work/<env>/<method>/`` and installs into ``learners/pretrained/<env>/<method>/``:
+``--work/<env>/<method>/`` and installs into ``learners/pretrained/<env>/<method>/``; a
+named recipe (``--recipe NAME``, :data:`NAMED_RECIPES`) into ``--work/NAME/<env>/<method>/``
+and ``learners/pretrained/<env>/NAME/<method>/``:
 
 - ``policy.npz`` — the numpy-only deployable actor (``controllers.make("policy", ...)``);
 - ``checkpoint.pt`` — the slim checkpoint (actor and safety critic Q1, float32) that
@@ -14,6 +16,7 @@ recipe selected, this trains from scratch with :func:`learners.train` into
 
     python -m learners.reproduce                        # every recipe, 2 at a time
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
+    python -m learners.reproduce --recipe dvl_annealed   # AUV2D's DVL recipe, every method
     python -m learners.reproduce --summary              # training cost of what is shipped
 """
 
@@ -21,16 +24,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pandas as pd
 
-from learners.checkpoint import PRETRAINED_DIR, package_versions, slim_checkpoint
+from learners.checkpoint import (
+    PRETRAINED_DIR,
+    package_versions,
+    pretrained_dir,
+    slim_checkpoint,
+)
 from learners.config import METHODS, TWO_STAGE
 
-__all__ = ["RECIPES", "install", "reproduce"]
+__all__ = ["NAMED_RECIPES", "RECIPES", "install", "recipe", "reproduce"]
 
 _NAV = "safenav/Nav2D-v0"
 _AUV = "safenav/AUV2D-v0"
@@ -60,7 +69,64 @@ RECIPES: dict[tuple[str, str], dict] = {
                **(_TWO_STAGE.get(env, {}) if m in TWO_STAGE else {})}
     for env, steps in _STEPS.items() for m in METHODS
 }
-"""The training configuration of every shipped policy (TrainConfig fields)."""
+"""The training configuration of every shipped policy of the default recipes (TrainConfig
+fields); the default recipe of every environment is the paper's (the main table's)."""
+
+# AUV2D's "dvl_annealed": the recipe whose CAC meets the AUV2D targets on the held-out
+# scenes (README, AUV2D; studies/configs/auv_small.toml and auv_methods.toml): a DVL
+# (velocity over ground, velocity_obs "both"), exploring starts in training (evaluation
+# from the generator's starts at rest), 1.6M env steps with a quarter in Stage 1, half-width
+# networks, and for CAC the certificate guard and the Stage-2 step annealed to 0. The CAC
+# run is training seed 13, chosen among four seeds of the recipe on validation scenes
+# (studies/configs/auv_ship_select.toml); the baselines use the same seed and training.
+_DVL_ANNEALED = {
+    "seed": 13, "steps": 1_600_000, "num_envs": 32, "tau": 0.02, "stage1_fraction": 0.25,
+    "actor_hidden": (128, 128), "critic_hidden": (128, 128, 128),
+    "policy_snapshot_every": 50_000,
+    "env_kwargs": {"velocity_obs": "both", "approach_start": [0.2, 2.0], "approach_prob": 0.5,
+                   "start_speed": 1.0},
+    "eval_env_kwargs": {"velocity_obs": "both"},
+}
+_DVL_ANNEALED_METHOD = {"cac": {"cert_tolerance": 0.05, "stage2_lr_final": 0.0},
+                        "unrestricted": {"stage2_lr_final": 0.0},
+                        "safety_only": {"steps": 400_000}}
+
+NAMED_RECIPES: dict[str, dict[tuple[str, str], dict]] = {
+    "dvl_annealed": {(_AUV, m): {**_DVL_ANNEALED, **_DVL_ANNEALED_METHOD.get(m, {})}
+                     for m in METHODS},
+}
+"""Recipes shipped beside the default ones, by name: (environment, method) -> TrainConfig
+fields; installed into ``learners/pretrained/<env>/<recipe>/<method>/`` and found with
+``learners.pretrained(env_id, method, recipe=name)``."""
+
+
+def recipe(env_id: str, method: str, name: str | None = None) -> dict:
+    """The training configuration of the shipped ``env_id``/``method`` policy of recipe
+    ``name`` (None: the default recipe). Raises ``ValueError`` naming the recipes there are."""
+    table = RECIPES if name is None else NAMED_RECIPES.get(name)
+    if table is None:
+        raise ValueError(f"no recipe named {name!r}; named recipes: {sorted(NAMED_RECIPES)} "
+                         f"(or none, the default)")
+    if (env_id, method) not in table:
+        raise ValueError(f"recipe {name or 'default'!r} has no ({env_id}, {method}); it "
+                         f"covers {sorted(table)}")
+    return table[(env_id, method)]
+
+
+def cli_command(env_id: str, method: str, config: dict, keys) -> str:
+    """The ``python -m learners.train`` command of a run (``keys``: the non-default fields
+    to spell out besides seed and steps), each value as the command line parses it."""
+    def value(v) -> str:
+        if isinstance(v, dict):
+            return shlex.quote(json.dumps(v, separators=(",", ":")))
+        if isinstance(v, list | tuple):
+            return ",".join(str(x) for x in v)
+        return shlex.quote(str(v))
+
+    extra = "".join(f" --{k.replace('_', '-')} {value(config[k])}" for k in keys
+                    if k not in ("seed", "steps"))
+    return (f"python -m learners.train --env {env_id} --method {method} "
+            f"--seed {config['seed']} --steps {config['steps']}{extra} --out DIR")
 
 LOG_STRIDE = 50
 
@@ -71,14 +137,12 @@ def read_log(path: str | Path) -> pd.DataFrame:
     return pd.read_csv(path, dtype={"restricted_status": str})
 
 
-def _slug(env_id: str) -> str:
-    return env_id.replace("/", "__")
-
-
-def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINED_DIR) -> Path:
-    """Copy a finished run into the shipped layout (see the module docstring)."""
+def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINED_DIR,
+            recipe_name: str | None = None) -> Path:
+    """Copy a finished run into the shipped layout (see the module docstring), for the
+    default recipe or the named ``recipe_name``."""
     run_dir = Path(run_dir)
-    dest = dest_root / _slug(env_id) / method
+    dest = dest_root / pretrained_dir(env_id, method, recipe_name).relative_to(PRETRAINED_DIR)
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(run_dir / "policy.npz", dest / "policy.npz")
     shutil.copy2(run_dir / "config.json", dest / "config.json")
@@ -88,15 +152,20 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     log.iloc[::LOG_STRIDE].to_csv(dest / "log.csv", index=False)
     config = json.loads((run_dir / "config.json").read_text())
     summary = json.loads((run_dir / "summary.json").read_text())
-    extra = "".join(f" --{k.replace('_', '-')} {config[k]}" for k in RECIPES.get(
-        (env_id, method), {}) if k not in ("seed", "steps"))
-    command = (f"python -m learners.train --env {env_id} --method {method} "
-               f"--seed {config['seed']} --steps {config['steps']}{extra} --out DIR")
+    table = RECIPES if recipe_name is None else NAMED_RECIPES.get(recipe_name, {})
+    command = cli_command(env_id, method, config, table.get((env_id, method), {}))
+    flag = "" if recipe_name is None else f" --recipe {recipe_name}"
+    title = method if recipe_name is None else f"{method} (recipe {recipe_name})"
+    deploy = config.get("eval_env_kwargs") or config.get("env_kwargs") or {}
+    env_line = (f"Evaluate it on `gymnasium.make({env_id!r}"
+                + "".join(f", {k}={v!r}" for k, v in sorted(deploy.items()))
+                + ")` (`learners.make_env(path)` makes it).\n\n") if deploy else ""
     versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
     (dest / "README.md").write_text(
-        f"# {env_id} — {method}\n\n"
-        f"Regenerate: `python -m learners.reproduce --env {env_id} --methods {method}`\n"
+        f"# {env_id} — {title}\n\n"
+        f"Regenerate: `python -m learners.reproduce --env {env_id}{flag} --methods {method}`\n"
         f"(equivalently `{command}` followed by `learners.reproduce.install`).\n\n"
+        f"{env_line}"
         f"Seed {config['seed']}, {config['steps']} environment steps, "
         f"{summary['updates']} updates, {summary['wall_s']:.0f} s wall time on the machine "
         f"that trained it. The full configuration is `config.json`; `summary.json` holds "
@@ -106,22 +175,23 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     return dest
 
 
-def _train_one(job: tuple[str, str, str]) -> str:
+def _train_one(job: tuple[str, str, str, str | None]) -> str:
     from learners.training import train
 
-    env_id, method, work = job
-    recipe = RECIPES[(env_id, method)]
-    out = Path(work) / _slug(env_id) / method
-    train(env=env_id, method=method, out=out, progress=False, **recipe)
-    return str(install(out, env_id, method))
+    env_id, method, work, name = job
+    config = dict(recipe(env_id, method, name))
+    out = Path(work) / (name or "") / env_id.replace("/", "__") / method
+    train(env=env_id, method=method, out=out, progress=False, **config)
+    return str(install(out, env_id, method, recipe_name=name))
 
 
-def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2) -> list[str]:
-    """Train and install every selected recipe, ``jobs`` at a time."""
-    todo = [(e, m, str(work)) for e in envs for m in methods]
-    missing = [(e, m) for e, m, _ in todo if (e, m) not in RECIPES]
-    if missing:
-        raise ValueError(f"no recipe for {missing}; recipes: {sorted(RECIPES)}")
+def reproduce(envs: list[str], methods: list[str], work: Path, jobs: int = 2,
+              recipe_name: str | None = None) -> list[str]:
+    """Train and install every selected recipe, ``jobs`` at a time (fails before training
+    when one does not exist)."""
+    todo = [(e, m, str(work), recipe_name) for e in envs for m in methods]
+    for e, m, _, name in todo:
+        recipe(e, m, name)
     if jobs <= 1:
         return [_train_one(j) for j in todo]
     from learners.training import exit_with_parent
@@ -138,8 +208,9 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
     """Training cost and final training-window rates of every run under ``root``.
 
     A run is a directory holding ``summary.json``, ``config.json`` and ``log.csv`` (the
-    shipped layout by default, or e.g. a study's ``policies/`` folder, whose rows also name
-    the run's directory). A summary without a wall time reads NaN there.
+    shipped layout by default, whose rows name the recipe, or e.g. a study's ``policies/``
+    folder, whose rows name the run's directory). A summary without a wall time reads NaN
+    there.
     """
     root = Path(root)
     rows = []
@@ -148,7 +219,9 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
         s = json.loads(f.read_text())
         cfg = json.loads((d / "config.json").read_text())
         wall = s.get("wall_s", float("nan"))
-        run = {} if root == PRETRAINED_DIR else {"run": str(d.relative_to(root))}
+        rel = d.relative_to(root)
+        run = ({"recipe": rel.parts[1] if len(rel.parts) == 3 else "default"}
+               if root == PRETRAINED_DIR else {"run": str(rel)})
         rows.append({**run, "env": cfg["env_id"].split("/")[-1], "method": cfg["method"],
                      "env steps": s["env_steps"], "updates": s["updates"],
                      "wall min": _round(wall / 60, 1),
@@ -188,6 +261,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--work", type=Path, default=Path("runs/reproduce"))
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--recipe", default=None, metavar="NAME",
+                    help=f"a named recipe ({', '.join(sorted(NAMED_RECIPES))}); default: "
+                    f"each environment's default recipe")
     ap.add_argument("--summary", nargs="?", const=PRETRAINED_DIR, default=None, type=Path,
                     metavar="ROOT", help="print the training cost of every shipped policy "
                     "(or of every run under ROOT) and exit")
@@ -198,8 +274,15 @@ def main(argv: list[str] | None = None) -> None:
         for row in t.itertuples(index=False):
             print("| " + " | ".join(str(v) for v in row) + " |")
         return
-    envs = args.envs or sorted({e for e, _ in RECIPES})
-    for dest in reproduce(envs, args.methods.split(","), args.work, args.jobs):
+    table = RECIPES if args.recipe is None else NAMED_RECIPES.get(args.recipe, {})
+    envs = args.envs or sorted({e for e, _ in table}) or [""]
+    try:
+        for e in envs:
+            for m in args.methods.split(","):
+                recipe(e, m, args.recipe)
+    except ValueError as e:
+        ap.error(str(e))
+    for dest in reproduce(envs, args.methods.split(","), args.work, args.jobs, args.recipe):
         print(f"installed {dest}")
 
 

@@ -12,10 +12,11 @@ import torch
 import controllers
 import learners
 import safenav
-from learners.checkpoint import shipped
-from learners.reproduce import RECIPES, install, read_log, summary_table
+from learners.checkpoint import shipped, shipped_recipes
+from learners.reproduce import install, read_log, recipe, summary_table
 
 NAV = "safenav/Nav2D-v0"
+AUV = "safenav/AUV2D-v0"
 
 
 @pytest.fixture(scope="module")
@@ -41,25 +42,95 @@ def test_install_writes_the_shipped_layout_and_the_slim_critic_agrees(tiny_run, 
     assert len(pd.read_csv(dest / "log.csv")) >= 1
 
 
-@pytest.mark.parametrize(("env_id", "method"), shipped())
-def test_every_shipped_policy_loads_and_runs(env_id, method):
-    env = gym.make(env_id)
-    path = learners.pretrained(env_id, method)
+SHIPPED = [(e, None, m) for e, m in shipped()] + shipped_recipes()
+
+
+def _id(case) -> str:
+    env_id, name, method = case
+    return f"{env_id.split('/')[-1]}-{name or 'default'}-{method}"
+
+
+@pytest.mark.parametrize("case", SHIPPED, ids=_id)
+def test_every_shipped_policy_loads_and_runs(case):
+    env_id, name, method = case
+    path = learners.pretrained(env_id, method, recipe=name)
+    env = learners.make_env(path)
+    assert env.spec.id == env_id
     ctrl = controllers.make("policy", env, checkpoint=path)
     rows = safenav.rollout(ctrl, env, [10**6])
     assert rows.outcome[0] in ("success", "collision", "timeout")
     assert np.isfinite(learners.load_critic(path, env=env).certificate(env.reset(seed=0)[0]))
-    assert (env_id, method) in RECIPES
+    recipe(env_id, method, name)  # every shipped policy has its recipe
 
 
-@pytest.mark.parametrize(("env_id", "method"), shipped())
-def test_every_shipped_policy_was_trained_by_its_recipe(env_id, method):
+@pytest.mark.parametrize("case", SHIPPED, ids=_id)
+def test_every_shipped_policy_was_trained_by_its_recipe(case):
     import json
 
-    config = json.loads((learners.pretrained(env_id, method) / "config.json").read_text())
+    env_id, name, method = case
+    path = learners.pretrained(env_id, method, recipe=name)
+    config = json.loads((path / "config.json").read_text())
     assert config["env_id"] == env_id and config["method"] == method
-    for key, value in RECIPES[(env_id, method)].items():
+    for key, value in recipe(env_id, method, name).items():
+        value = json.loads(json.dumps(value))  # tuples as the JSON lists of config.json
         assert config[key] == value, f"{env_id} {method}: {key} {config[key]} != recipe {value}"
+    readme = (path / "README.md").read_text()
+    assert f"--methods {method}" in readme and ("--recipe" in readme) == (name is not None)
+
+
+def test_a_recipe_policy_needs_its_environment_options(tmp_path):
+    """A policy trained with a DVL is made for velocity_obs='both': make_env gives that
+    environment, and the default one fails with a message saying how to make it."""
+    import shutil
+
+    run = tmp_path / "run"
+    learners.train(env=AUV, method="safety_only", seed=0, steps=200, out=run, progress=False,
+                   learning_starts=50, updates_per_step=0.25, actor_hidden=(8,),
+                   critic_hidden=(8,), batch_size=16, num_envs=2,
+                   env_kwargs={"velocity_obs": "both", "approach_start": [0.2, 2.0]},
+                   eval_env_kwargs={"velocity_obs": "both"})
+    env = learners.make_env(run)
+    assert env.unwrapped.config.velocity_obs == "both"
+    assert env.unwrapped.config.approach_start is None  # training-only options left out
+    assert learners.make_env(run, max_steps=50).unwrapped.config.max_steps == 50
+    controllers.make("policy", env, checkpoint=run)
+    with pytest.raises(ValueError, match=r"made for gymnasium\.make\('safenav/AUV2D-v0', "
+                       r"velocity_obs='both'\)"):
+        controllers.make("policy", gym.make(AUV), checkpoint=run)
+    dest = install(run, AUV, "safety_only", dest_root=tmp_path / "shipped",
+                   recipe_name="dvl_annealed")
+    assert dest == tmp_path / "shipped" / "safenav__AUV2D-v0" / "dvl_annealed" / "safety_only"
+    text = (dest / "README.md").read_text()
+    assert "--recipe dvl_annealed --methods safety_only" in text
+    assert "velocity_obs='both'" in text and "learners.make_env" in text
+    shutil.rmtree(run)
+
+
+def test_recipe_lookup_errors_name_what_exists():
+    assert recipe(AUV, "cac", "dvl_annealed")["cert_tolerance"] == 0.05
+    assert recipe(AUV, "unrestricted", "dvl_annealed").get("cert_tolerance") is None
+    with pytest.raises(ValueError, match=r"no recipe named 'nope'; named recipes: "
+                       r"\['dvl_annealed'\]"):
+        recipe(AUV, "cac", "nope")
+    with pytest.raises(ValueError, match=r"recipe 'dvl_annealed' has no \(safenav/Nav2D-v0"):
+        recipe(NAV, "cac", "dvl_annealed")
+    with pytest.raises(ValueError, match="recipe must be None"):
+        learners.pretrained(AUV, "cac", recipe="cac")
+
+
+def test_recipe_command_lines_parse_back_to_the_config():
+    """The command an installed README prints is one learners.train accepts, giving the
+    recipe's configuration."""
+    import shlex
+
+    from learners.reproduce import cli_command
+    from learners.training import build_parser
+
+    config = {"seed": 13, "steps": 1_600_000, **recipe(AUV, "cac", "dvl_annealed")}
+    line = cli_command(AUV, "cac", config, recipe(AUV, "cac", "dvl_annealed"))
+    args = build_parser().parse_args(shlex.split(line)[3:])
+    for key, value in recipe(AUV, "cac", "dvl_annealed").items():
+        assert getattr(args, key) == value, key
 
 
 def test_missing_pretrained_names_what_exists_and_how_to_train():
@@ -87,7 +158,7 @@ def test_short_safety_training_reaches_the_documented_bar(tmp_path):
 
 def test_summary_lists_every_shipped_policy_with_its_cost():
     t = summary_table()
-    assert len(t) == len(shipped())
+    assert len(t) == len(shipped()) + len(shipped_recipes())
     assert (t.updates > 0).all() and (t["wall min"] > 0).all()
     two = t.method.isin(["cac", "unrestricted"])
     assert t.loc[two, "cert end S2"].notna().all() and t.loc[~two, "cert end S2"].isna().all()
