@@ -35,9 +35,11 @@ bench: $(STAMP)
 	$(VPY) -m studies.bench_controllers
 	$(VPY) -m studies.bench_restricted
 
-# Retrain and reinstall every shipped policy (learners/pretrained/), two at a time.
+# Retrain and reinstall every shipped policy (learners/pretrained/), two at a time: the
+# default recipes, then the named ones (learners.reproduce.NAMED_RECIPES).
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
+	$(VPY) -m learners.reproduce --recipe dvl_annealed
 
 # The README's results, command for command (each study resumes if interrupted).
 results: $(STAMP)
