@@ -266,14 +266,11 @@ def _slug(env_id: str) -> str:
     return env_id.replace("/", "__")
 
 
-def shipped(recipe: str | None = None) -> list[tuple[str, str]]:
-    """``(env_id, method)`` of every shipped policy of the default recipes, or of the named
-    ``recipe``."""
-    pattern = "*/*/policy.npz" if recipe is None else f"*/{recipe}/*/policy.npz"
+def shipped() -> list[tuple[str, str]]:
+    """``(env_id, method)`` of every shipped policy of the default recipes."""
     out = []
-    for policy in sorted(PRETRAINED_DIR.glob(pattern)):
-        env_dir = policy.parent.parent if recipe is None else policy.parent.parent.parent
-        out.append((env_dir.name.replace("__", "/"), policy.parent.name))
+    for policy in sorted(PRETRAINED_DIR.glob("*/*/policy.npz")):
+        out.append((policy.parent.parent.name.replace("__", "/"), policy.parent.name))
     return out
 
 

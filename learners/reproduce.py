@@ -3,7 +3,7 @@
 Each recipe is (environment, method) -> the exact training configuration. For every
 recipe selected, this trains from scratch with :func:`learners.train` into
 ``--work/<env>/<method>/`` and installs into ``learners/pretrained/<env>/<method>/``; a
-named recipe (``--recipe NAME``, :data:`NAMED_RECIPES`) into ``--work/NAME/<env>/<method>/``
+named recipe (``--recipe NAME``, :data:`NAMED_RECIPES`) into ``--work/<env>/NAME/<method>/``
 and ``learners/pretrained/<env>/NAME/<method>/``:
 
 - ``policy.npz`` — the numpy-only deployable actor (``controllers.make("policy", ...)``);
@@ -38,6 +38,7 @@ from learners.checkpoint import (
     slim_checkpoint,
 )
 from learners.config import METHODS, TWO_STAGE
+from safenav.spaces import deployment_options, make_call
 
 __all__ = ["NAMED_RECIPES", "RECIPES", "install", "recipe", "reproduce"]
 
@@ -156,10 +157,9 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     command = cli_command(env_id, method, config, table.get((env_id, method), {}))
     flag = "" if recipe_name is None else f" --recipe {recipe_name}"
     title = method if recipe_name is None else f"{method} (recipe {recipe_name})"
-    deploy = config.get("eval_env_kwargs") or config.get("env_kwargs") or {}
-    env_line = (f"Evaluate it on `gymnasium.make({env_id!r}"
-                + "".join(f", {k}={v!r}" for k, v in sorted(deploy.items()))
-                + ")` (`learners.make_env(path)` makes it).\n\n") if deploy else ""
+    deploy = deployment_options({"config": config, "env_kwargs": config.get("env_kwargs")})
+    env_line = (f"Evaluate it on `{make_call(env_id, deploy)}` (`learners.make_env(path)` "
+                f"makes it).\n\n") if deploy else ""
     versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
     (dest / "README.md").write_text(
         f"# {env_id} — {title}\n\n"
@@ -180,7 +180,7 @@ def _train_one(job: tuple[str, str, str, str | None]) -> str:
 
     env_id, method, work, name = job
     config = dict(recipe(env_id, method, name))
-    out = Path(work) / (name or "") / env_id.replace("/", "__") / method
+    out = Path(work) / pretrained_dir(env_id, method, name).relative_to(PRETRAINED_DIR)
     train(env=env_id, method=method, out=out, progress=False, **config)
     return str(install(out, env_id, method, recipe_name=name))
 

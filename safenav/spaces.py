@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["check_spaces", "deployment_options", "space_dict"]
+__all__ = ["check_spaces", "deployment_options", "make_call", "space_dict"]
 
 
 def space_dict(space) -> dict[str, Any]:
@@ -36,12 +36,17 @@ def deployment_options(expected: dict[str, Any]) -> dict[str, Any] | None:
     return None
 
 
+def make_call(env_id: str, options: dict[str, Any]) -> str:
+    """``gymnasium.make(...)`` as text, for messages: ``env_id`` with ``options``."""
+    return f"gymnasium.make({env_id!r}" + "".join(
+        f", {k}={v!r}" for k, v in sorted(options.items())) + ")"
+
+
 def _how_to_match(expected: dict[str, Any]) -> str:
     env_id, options = expected.get("env_id"), deployment_options(expected)
     if not env_id or options is None:
         return ""
-    args = "".join(f", {k}={v!r}" for k, v in sorted(options.items()))
-    return (f"; it was made for gymnasium.make({env_id!r}{args})" if options
+    return (f"; it was made for {make_call(env_id, options)}" if options
             else f"; it was made for gymnasium.make({env_id!r}) with default options")
 
 
