@@ -39,7 +39,7 @@ bench: $(STAMP)
 # default recipes, then the named ones (learners.reproduce.NAMED_RECIPES).
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
-	$(VPY) -m learners.reproduce --recipe dvl_annealed
+	$(VPY) -m learners.reproduce --recipe paper
 
 # The README's results, command for command (each study resumes if interrupted).
 results: $(STAMP)
@@ -54,6 +54,9 @@ results: $(STAMP)
 	$(VPY) -m studies.compare --envs safenav/AUV2D-v0 --methods mpc_cbf --episodes 500 \
 	    --out results/compare_auv_mpc
 	$(VPY) -m studies.collisions results/compare_auv500_learned
+	$(VPY) -m studies.compare --config studies/configs/compare_auv_paper.toml --full \
+	    --out results/compare_auv500_paper
+	$(VPY) -m studies.collisions results/compare_auv500_paper
 	$(VPY) -m studies.ablations --config studies/configs/auv_sensing.toml --train-missing
 	$(VPY) -m studies.collisions results/auv_sensing
 	$(VPY) -m studies.ablations --config studies/configs/auv_seeds.toml --train-missing

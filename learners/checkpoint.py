@@ -290,8 +290,9 @@ def pretrained_dir(env_id: str, method: str, recipe: str | None = None) -> Path:
 def pretrained(env_id: str, method: str, recipe: str | None = None) -> Path:
     """The shipped run directory (``policy.npz``, ``checkpoint.pt``) for ``env_id``/``method``:
     of the environment's default recipe, or of the named ``recipe`` (see the README's
-    Learners section; e.g. ``"dvl_annealed"`` on AUV2D, whose policies observe the velocity
-    over ground: make their environment with :func:`make_env`).
+    Learners section; e.g. ``"paper"`` on AUV2D). Some policies need environment options
+    (AUV2D's default ones observe the velocity over ground, ``velocity_obs = "both"``):
+    :func:`make_env` makes the environment a policy was made for.
 
     Loadable with ``controllers.make("policy", env, checkpoint=path)`` and, for the
     certificate, :func:`load_critic`.

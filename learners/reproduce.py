@@ -16,7 +16,7 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
 
     python -m learners.reproduce                        # every recipe, 2 at a time
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
-    python -m learners.reproduce --recipe dvl_annealed   # AUV2D's DVL recipe, every method
+    python -m learners.reproduce --recipe paper          # AUV2D's paper recipe, every method
     python -m learners.reproduce --summary              # training cost of what is shipped
 """
 
@@ -40,7 +40,7 @@ from learners.checkpoint import (
 from learners.config import METHODS, TWO_STAGE
 from safenav.spaces import deployment_options, make_call
 
-__all__ = ["NAMED_RECIPES", "RECIPES", "install", "recipe", "reproduce"]
+__all__ = ["NAMED_RECIPES", "RECIPES", "install", "recipe", "reproduce", "write_readme"]
 
 _NAV = "safenav/Nav2D-v0"
 _AUV = "safenav/AUV2D-v0"
@@ -61,7 +61,7 @@ _STEPS = {_NAV: 200_000, _AUV: 800_000, _CARTPOLE: 60_000}
 # stopped at the edge of the 0.1 m target tolerance on validation episodes).
 _TWO_STAGE = {_CARTPOLE: {"steps": 90_000, "stage1_fraction": 1 / 3}}
 
-RECIPES: dict[tuple[str, str], dict] = {
+_PAPER: dict[tuple[str, str], dict] = {
     # safety_only gets the Stage-1 budget of the two-stage methods (stage1_fraction 0.5):
     # CAC's intermediate policy pi_safe, trained on its own (the same algorithm and budget,
     # not the same bits: CAC also initialises its task critic from the shared torch
@@ -70,16 +70,17 @@ RECIPES: dict[tuple[str, str], dict] = {
                **(_TWO_STAGE.get(env, {}) if m in TWO_STAGE else {})}
     for env, steps in _STEPS.items() for m in METHODS
 }
-"""The training configuration of every shipped policy of the default recipes (TrainConfig
-fields); the default recipe of every environment is the paper's (the main table's)."""
+"""The paper's recipe (Xie et al.'s networks and Algorithm 1 on this project's budgets),
+for every environment and method."""
 
-# AUV2D's "dvl_annealed": the recipe whose CAC meets the AUV2D targets on the held-out
-# scenes (README, AUV2D; studies/configs/auv_small.toml and auv_methods.toml): a DVL
-# (velocity over ground, velocity_obs "both"), exploring starts in training (evaluation
-# from the generator's starts at rest), 1.6M env steps with a quarter in Stage 1, half-width
-# networks, and for CAC the certificate guard and the Stage-2 step annealed to 0. The CAC
-# run is training seed 13, chosen among four seeds of the recipe on validation scenes
-# (studies/configs/auv_ship_select.toml); the baselines use the same seed and training.
+# AUV2D's default, the DVL-annealed recipe: the one whose CAC meets the AUV2D targets on
+# the held-out scenes (README, AUV2D; studies/configs/auv_small.toml and auv_methods.toml):
+# a DVL (velocity over ground, velocity_obs "both"), exploring starts in training
+# (evaluation from the generator's starts at rest), 1.6M env steps with a quarter in Stage
+# 1, half-width networks, and for CAC the certificate guard and the Stage-2 step annealed
+# to 0. The CAC run is training seed 13, chosen among four seeds of the recipe on
+# validation scenes (studies/configs/auv_ship_select.toml); the baselines use the same
+# seed and training.
 _DVL_ANNEALED = {
     "seed": 13, "steps": 1_600_000, "num_envs": 32, "tau": 0.02, "stage1_fraction": 0.25,
     "actor_hidden": (128, 128), "critic_hidden": (128, 128, 128),
@@ -92,9 +93,17 @@ _DVL_ANNEALED_METHOD = {"cac": {"cert_tolerance": 0.05, "stage2_lr_final": 0.0},
                         "unrestricted": {"stage2_lr_final": 0.0},
                         "safety_only": {"steps": 400_000}}
 
+RECIPES: dict[tuple[str, str], dict] = {
+    **_PAPER,
+    **{(_AUV, m): {**_DVL_ANNEALED, **_DVL_ANNEALED_METHOD.get(m, {})} for m in METHODS},
+}
+"""The training configuration of every shipped policy of the default recipes (TrainConfig
+fields): the paper's recipe on Nav2D and CartPole, the DVL-annealed one on AUV2D."""
+
 NAMED_RECIPES: dict[str, dict[tuple[str, str], dict]] = {
-    "dvl_annealed": {(_AUV, m): {**_DVL_ANNEALED, **_DVL_ANNEALED_METHOD.get(m, {})}
-                     for m in METHODS},
+    # AUV2D's default before the DVL-annealed recipe replaced it (2026-12-16); the studies
+    # that analyse it name it (`[recipes] "safenav/AUV2D-v0" = "paper"` in studies/configs).
+    "paper": {(_AUV, m): _PAPER[(_AUV, m)] for m in METHODS},
 }
 """Recipes shipped beside the default ones, by name: (environment, method) -> TrainConfig
 fields; installed into ``learners/pretrained/<env>/<recipe>/<method>/`` and found with
@@ -151,8 +160,18 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     slim_checkpoint(run_dir / "checkpoint.pt", dest / "checkpoint.pt")
     log = read_log(run_dir / "log.csv")
     log.iloc[::LOG_STRIDE].to_csv(dest / "log.csv", index=False)
-    config = json.loads((run_dir / "config.json").read_text())
-    summary = json.loads((run_dir / "summary.json").read_text())
+    write_readme(dest, env_id, method, recipe_name)
+    return dest
+
+
+def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None = None,
+                 versions: dict[str, str] | None = None) -> Path:
+    """Write a shipped run's ``README.md`` (the command that regenerates it, seed, budget,
+    wall time, package versions) from its ``config.json`` and ``summary.json``; the package
+    versions are this interpreter's unless ``versions`` gives those that trained it."""
+    dest = Path(dest)
+    config = json.loads((dest / "config.json").read_text())
+    summary = json.loads((dest / "summary.json").read_text())
     table = RECIPES if recipe_name is None else NAMED_RECIPES.get(recipe_name, {})
     command = cli_command(env_id, method, config, table.get((env_id, method), {}))
     flag = "" if recipe_name is None else f" --recipe {recipe_name}"
@@ -160,8 +179,9 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     deploy = deployment_options({"config": config, "env_kwargs": config.get("env_kwargs")})
     env_line = (f"Evaluate it on `{make_call(env_id, deploy)}` (`learners.make_env(path)` "
                 f"makes it).\n\n") if deploy else ""
-    versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
-    (dest / "README.md").write_text(
+    lines = "\n".join(f"- {k}: {v}" for k, v in (versions or package_versions()).items())
+    path = dest / "README.md"
+    path.write_text(
         f"# {env_id} — {title}\n\n"
         f"Regenerate: `python -m learners.reproduce --env {env_id}{flag} --methods {method}`\n"
         f"(equivalently `{command}` followed by `learners.reproduce.install`).\n\n"
@@ -170,9 +190,9 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
         f"{summary['updates']} updates, {summary['wall_s']:.0f} s wall time on the machine "
         f"that trained it. The full configuration is `config.json`; `summary.json` holds "
         f"the training command's own report. `log.csv` keeps every {LOG_STRIDE}th row of "
-        f"the per-update log.\n\nPackage versions:\n{versions}\n"
+        f"the per-update log.\n\nPackage versions:\n{lines}\n"
     )
-    return dest
+    return path
 
 
 def _train_one(job: tuple[str, str, str, str | None]) -> str:
@@ -229,6 +249,8 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
                      **stage2_diagnostics(read_log(d / "log.csv"))})
+    if root == PRETRAINED_DIR:  # by environment, its default recipe first
+        rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)
 
 

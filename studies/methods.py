@@ -99,7 +99,7 @@ def _sha256(path: Path) -> str:
 
 def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
                 pretrained: bool = True, variant: str = "default",
-                optional: bool = False) -> Path:
+                optional: bool = False, recipe: str | None = None) -> Path:
     from studies.spec import StudyError
 
     if method in table and env_id in table[method]:
@@ -136,14 +136,14 @@ def _checkpoint(method: str, env_id: str, seed: int, table: dict[str, Any],
         raise Unavailable(f"no checkpoint for {method} on {env_id}: none in the study file and "
                           f"learners.pretrained does not exist yet", (env_id, method))
     try:
-        return Path(pretrained(env_id, method)).resolve()
+        return Path(pretrained(env_id, method, recipe=recipe)).resolve()
     except Exception as e:
         raise Unavailable(f"no checkpoint for {method} on {env_id}: learners.pretrained "
                           f"says: {e}", (env_id, method)) from None
 
 
 def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True,
-            optional: bool = False):
+            optional: bool = False, recipe: str | None = None):
     """``spec`` with its checkpoint resolved (learned methods); raises :class:`Unavailable`.
 
     ``pretrained=False``: only ``checkpoints`` may supply it (a variant that trains its own).
@@ -158,7 +158,7 @@ def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True,
     if spec.method.endswith(SHIELD_SUFFIX):
         _require_controller("shielded")
     path = _checkpoint(base, spec.env_id, spec.seed, checkpoints, pretrained, spec.variant,
-                       optional)
+                       optional, recipe)
     return dataclasses.replace(spec, checkpoint=str(path), checkpoint_sha256=_sha256(path))
 
 

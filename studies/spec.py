@@ -26,6 +26,9 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     [checkpoints.cac]                 # learned methods; otherwise learners.pretrained
     "safenav/Nav2D-v0" = "runs/cac_nav/policy.npz"     # or { "0" = ..., "1" = ... } by seed
 
+    [recipes]                         # which shipped recipe learners.pretrained supplies,
+    "safenav/AUV2D-v0" = "paper"      #   per environment (default: the default recipe)
+
     [[variants]]                      # default: one variant named "default"
     name = "noise_0.1"
     env_options = { sensor = { noise_std = 0.1 } }
@@ -34,6 +37,7 @@ Schema (every key is optional except ``study.envs`` and ``study.methods``)::
     envs = ["safenav/AUV2D-v0"]       #   scales every damping term); restrict the variant
     methods = ["cbf_qp", "mpc_cbf"]   #   to some envs / methods
     checkpoints = { balanced = { "safenav/Nav2D-v0" = "runs/w25" } }  # this variant's own
+    recipes = { "safenav/AUV2D-v0" = "paper" }        # this variant's shipped recipe
     train = { mix_weight = 0.25 }     # TrainConfig overrides for studies that train them
                                       #   (train.env_options: env options of training only)
     retrain = true                    # the variant's env_options change training too
@@ -78,10 +82,10 @@ HELD_OUT_SEED_BASE = 1_000_000
 
 _STUDY_KEYS = {"name", "description", "envs", "methods", "seeds", "episodes", "eval_seed_base",
                "repeats", "record"}
-_TOP_KEYS = {"study", "env_options", "method_options", "checkpoints", "variants", "profiles",
-             "train"}
+_TOP_KEYS = {"study", "env_options", "method_options", "checkpoints", "recipes", "variants",
+             "profiles", "train"}
 _VARIANT_KEYS = {"name", "env_options", "method_options", "model_scale", "envs", "methods",
-                 "checkpoints", "train", "retrain", "optional"}
+                 "checkpoints", "recipes", "train", "retrain", "optional"}
 
 
 class StudyError(ValueError):
@@ -268,6 +272,28 @@ def load_study(path: str | Path, **kwargs) -> Study:
     return parse_study(path.read_text(), where=str(path), **kwargs)
 
 
+def _check_recipes(table: Any, where: str, envs: list[str] | None = None) -> dict[str, str]:
+    """A ``recipes`` table (env id -> the name of a shipped recipe), checked; ``envs``: the
+    study's environments, which a top-level table must keep to."""
+    if not isinstance(table, dict):
+        _fail(where, "must be a table env_id -> recipe name")
+    for env_id, name in table.items():
+        if env_id not in safenav.ENV_IDS:
+            _fail(where, f"unknown environment {env_id!r}; known: {list(safenav.ENV_IDS)}")
+        if envs is not None and env_id not in envs:
+            _fail(where, f"a recipe for {env_id!r}, which is not in study.envs")
+        if not isinstance(name, str) or not name.isidentifier():
+            _fail(where, f"{env_id!r}: the recipe must be a name such as \"paper\", "
+                         f"got {name!r}")
+        from learners.checkpoint import shipped_recipes
+
+        have = sorted({r for e, r, _ in shipped_recipes() if e == env_id})
+        if name not in have:
+            _fail(where, f"{env_id!r}: no shipped recipe {name!r}; shipped for it: "
+                         f"{have or 'none but the default'} (learners/pretrained/)")
+    return dict(table)
+
+
 def parse_study(text: str, *, where: str = "<study>", profile: str | None = None,
                 overrides: dict | None = None, skip_unavailable: bool = False,
                 check_build: bool = True,
@@ -303,6 +329,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
         if profile not in profiles:
             _fail(where, f"unknown profile {profile!r}; defined: {sorted(profiles)}")
         st.update(profiles[profile])
+    st_file = dict(st)  # before the command line's overrides
     st.update(overrides or {})
     unknown = set(st) - _STUDY_KEYS
     if unknown:
@@ -327,13 +354,20 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
     if len(set(envs)) != len(envs) or len(set(methods)) != len(methods):
         _fail(f"{where} [study]", "envs and methods must not repeat")
 
+    # Tables may name any environment or method of the file's own [study] (or its
+    # profile): a command line that narrows the study (--envs, --methods) keeps them valid.
+    file_envs = envs + [e for e in _as_list(st_file.get("envs", []), f"{where} [study].envs")
+                        if e not in envs]
+    file_methods = methods + [m for m in _as_list(st_file.get("methods", []),
+                                                  f"{where} [study].methods")
+                              if m not in methods]
     env_opts = doc.get("env_options", {})
     for e in env_opts:
-        if e not in envs:
+        if e not in file_envs:
             _fail(f"{where} [env_options]", f"options for {e!r}, which is not in study.envs")
     meth_opts = doc.get("method_options", {})
     for m in meth_opts:
-        if m not in methods:
+        if m not in file_methods:
             _fail(f"{where} [method_options]", f"options for {m!r}, which is not in "
                                                f"study.methods")
     ckpts = _deep_merge(extra_checkpoints or {}, doc.get("checkpoints", {}))
@@ -343,6 +377,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                                             f"{list(M.LEARNED)}")
         if not isinstance(table, dict):
             _fail(f"{where} [checkpoints.{m}]", "must be a table env_id -> path")
+    recipes = _check_recipes(doc.get("recipes", {}), f"{where} [recipes]", file_envs)
 
     variants = doc.get("variants", [{"name": "default"}])
     if not isinstance(variants, list) or not variants:
@@ -366,6 +401,7 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
         if not isinstance(v.get("retrain", False), bool):
             _fail(vw, f"retrain must be true or false, got {v['retrain']!r}")
         _check_train_table(v.get("train", {}), f"{vw}.train")
+        _check_recipes(v.get("recipes", {}), f"{vw}.recipes")
         for k, s in v.get("model_scale", {}).items():
             if not isinstance(s, int | float) or not s > 0:
                 _fail(vw, f"model_scale.{k} must be a positive factor, got {s!r}")
@@ -400,12 +436,13 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
                     _deep_merge((variant_checkpoints or {}).get(v["name"], {}), ckpts),
                     v.get("checkpoints", {}))
                 own = bool(v.get("train")) or v.get("retrain", False)
+                recipe = {**recipes, **v.get("recipes", {})}.get(env_id)
                 for s in seeds:
                     spec = RunSpec(env_id, method, v["name"], s, raw_env, m_opts,
                                    dict(v.get("model_scale", {})))
                     try:
                         spec = M.resolve(spec, v_ckpts, pretrained=not own,
-                                         optional=v.get("optional", False))
+                                         optional=v.get("optional", False), recipe=recipe)
                         if check_build and (env_id, method, v["name"], spec.checkpoint) \
                                 not in built:
                             M.check_buildable(spec)

@@ -98,22 +98,27 @@ def test_a_recipe_policy_needs_its_environment_options(tmp_path):
                        r"velocity_obs='both'\)"):
         controllers.make("policy", gym.make(AUV), checkpoint=run)
     dest = install(run, AUV, "safety_only", dest_root=tmp_path / "shipped",
-                   recipe_name="dvl_annealed")
-    assert dest == tmp_path / "shipped" / "safenav__AUV2D-v0" / "dvl_annealed" / "safety_only"
+                   recipe_name="paper")
+    assert dest == tmp_path / "shipped" / "safenav__AUV2D-v0" / "paper" / "safety_only"
     text = (dest / "README.md").read_text()
-    assert "--recipe dvl_annealed --methods safety_only" in text
+    assert "--recipe paper --methods safety_only" in text
     assert "velocity_obs='both'" in text and "learners.make_env" in text
     shutil.rmtree(run)
 
 
 def test_recipe_lookup_errors_name_what_exists():
-    assert recipe(AUV, "cac", "dvl_annealed")["cert_tolerance"] == 0.05
-    assert recipe(AUV, "unrestricted", "dvl_annealed").get("cert_tolerance") is None
+    # AUV2D's default is the DVL-annealed recipe; the paper's is kept by name
+    assert recipe(AUV, "cac")["cert_tolerance"] == 0.05
+    assert recipe(AUV, "cac")["eval_env_kwargs"] == {"velocity_obs": "both"}
+    assert recipe(AUV, "unrestricted").get("cert_tolerance") is None
+    assert recipe(AUV, "cac", "paper") == {"seed": 0, "steps": 800_000, "num_envs": 32,
+                                          "tau": 0.02}
+    assert recipe(NAV, "cac").get("eval_env_kwargs") is None
     with pytest.raises(ValueError, match=r"no recipe named 'nope'; named recipes: "
-                       r"\['dvl_annealed'\]"):
+                       r"\['paper'\]"):
         recipe(AUV, "cac", "nope")
-    with pytest.raises(ValueError, match=r"recipe 'dvl_annealed' has no \(safenav/Nav2D-v0"):
-        recipe(NAV, "cac", "dvl_annealed")
+    with pytest.raises(ValueError, match=r"recipe 'paper' has no \(safenav/Nav2D-v0"):
+        recipe(NAV, "cac", "paper")
     with pytest.raises(ValueError, match="recipe must be None"):
         learners.pretrained(AUV, "cac", recipe="cac")
 
@@ -126,10 +131,10 @@ def test_recipe_command_lines_parse_back_to_the_config():
     from learners.reproduce import cli_command
     from learners.training import build_parser
 
-    config = {"seed": 13, "steps": 1_600_000, **recipe(AUV, "cac", "dvl_annealed")}
-    line = cli_command(AUV, "cac", config, recipe(AUV, "cac", "dvl_annealed"))
+    config = {"seed": 13, "steps": 1_600_000, **recipe(AUV, "cac")}
+    line = cli_command(AUV, "cac", config, recipe(AUV, "cac"))
     args = build_parser().parse_args(shlex.split(line)[3:])
-    for key, value in recipe(AUV, "cac", "dvl_annealed").items():
+    for key, value in recipe(AUV, "cac").items():
         assert getattr(args, key) == value, key
 
 
@@ -164,6 +169,10 @@ def test_summary_lists_every_shipped_policy_with_its_cost():
     assert t.loc[two, "cert end S2"].notna().all() and t.loc[~two, "cert end S2"].isna().all()
     # Eq. (3): no logged CAC step lowers the certificate to first order.
     assert (t.loc[t.method == "cac", "S2 step.g1<0"] == 0).all()
+    # grouped by environment, each environment's default recipe first
+    keys = list(zip(t.env, t.recipe != "default", t.recipe, t.method, strict=True))
+    assert keys == sorted(keys)
+    assert set(t.loc[t.env == "AUV2D-v0", "recipe"]) == {"default", "paper"}
 
 
 def test_summary_of_runs_outside_the_shipped_folder(tmp_path):

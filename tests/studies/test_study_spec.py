@@ -60,6 +60,66 @@ def test_bad_study_options(extra, message):
     assert message in str(e.value)
 
 
+AUV_CAC = """
+[study]
+name = "t"
+envs = ["safenav/AUV2D-v0"]
+methods = ["cac"]
+episodes = 3
+"""
+
+
+def test_recipes_choose_the_shipped_weights_per_study_and_variant():
+    """learners.pretrained supplies the named recipe's weights; the study must give them
+    the environment they were made for, or loading fails naming it."""
+    from pathlib import Path
+
+    dvl = '\n[env_options."safenav/AUV2D-v0"]\nvelocity_obs = "both"\n'
+    default = parse(AUV_CAC + dvl).runs[0]
+    paper = parse(AUV_CAC + '\n[recipes]\n"safenav/AUV2D-v0" = "paper"\n').runs[0]
+    assert Path(paper.checkpoint).parent.name == "paper"
+    assert Path(default.checkpoint).parent.name == "safenav__AUV2D-v0"
+    assert paper.checkpoint_sha256 != default.checkpoint_sha256
+    assert paper.run_hash != default.run_hash
+    both = parse(AUV_CAC + '\n[[variants]]\nname = "new"\nenv_options = { velocity_obs = '
+                 '"both" }\n[[variants]]\nname = "old"\nrecipes = { "safenav/AUV2D-v0" = '
+                 '"paper" }\n')
+    assert [r.checkpoint_sha256 for r in both.runs] == [default.checkpoint_sha256,
+                                                         paper.checkpoint_sha256]
+    with pytest.raises(StudyError, match=r"made for gymnasium\.make\('safenav/AUV2D-v0', "
+                       r"velocity_obs='both'\)"):
+        parse(AUV_CAC)  # the default AUV2D policies observe a DVL
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    ('[recipes]\n"safenav/AUV2D-v0" = "papr"', "no shipped recipe 'papr'; shipped for it: "
+                                               "['paper']"),
+    ('[recipes]\n"safenav/Moon-v0" = "paper"', "unknown environment 'safenav/Moon-v0'"),
+    ('[recipes]\n"safenav/AUV2D-v0" = 3', "the recipe must be a name"),
+    ('[recipes]\n"safenav/Nav2D-v0" = "paper"', "which is not in study.envs"),
+    ('[[variants]]\nname = "x"\nrecipes = { "safenav/Nav2D-v0" = "paper" }',
+     "no shipped recipe 'paper'; shipped for it: none but the default"),
+])
+def test_bad_recipes_are_named(extra, message):
+    with pytest.raises(StudyError) as e:
+        parse(AUV_CAC + "\n" + extra)
+    assert message in str(e.value) and "t.toml" in str(e.value)
+
+
+def test_narrowing_the_study_keeps_the_files_own_tables_valid():
+    """--envs / --methods on the command line may drop an environment or method that the
+    file's env_options, method_options or recipes name (studies/configs/compare.toml)."""
+    text = GOOD.replace('["safenav/Nav2D-v0"]', '["safenav/Nav2D-v0", "safenav/AUV2D-v0"]') \
+        .replace('["nominal"]', '["nominal", "cbf_qp"]') + \
+        '\n[env_options."safenav/AUV2D-v0"]\nvelocity_obs = "both"\n' \
+        '[method_options.cbf_qp]\n\n[recipes]\n"safenav/AUV2D-v0" = "paper"\n'
+    s = parse(text, overrides={"envs": ["safenav/Nav2D-v0"], "methods": ["nominal"]})
+    assert [(r.env_id, r.method) for r in s.runs] == [("safenav/Nav2D-v0", "nominal")]
+    with pytest.raises(StudyError, match=r"not in study\.envs"):
+        parse(GOOD + '\n[env_options."safenav/AUV2D-v0"]\nvelocity_obs = "both"\n',
+              overrides={"envs": ["safenav/Nav2D-v0"]})
+
+
 def test_missing_checkpoint_is_named():
     text = GOOD.replace('["nominal"]', '["nominal", "cac"]') + \
         '\n[checkpoints.cac]\n"safenav/Nav2D-v0" = "/nonexistent/policy.npz"\n'
