@@ -164,11 +164,10 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
     return dest
 
 
-def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None = None,
-                 versions: dict[str, str] | None = None) -> Path:
+def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None = None) -> Path:
     """Write a shipped run's ``README.md`` (the command that regenerates it, seed, budget,
-    wall time, package versions) from its ``config.json`` and ``summary.json``; the package
-    versions are this interpreter's unless ``versions`` gives those that trained it."""
+    wall time, this interpreter's package versions) from its ``config.json`` and
+    ``summary.json``."""
     dest = Path(dest)
     config = json.loads((dest / "config.json").read_text())
     summary = json.loads((dest / "summary.json").read_text())
@@ -179,7 +178,7 @@ def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None =
     deploy = deployment_options({"config": config, "env_kwargs": config.get("env_kwargs")})
     env_line = (f"Evaluate it on `{make_call(env_id, deploy)}` (`learners.make_env(path)` "
                 f"makes it).\n\n") if deploy else ""
-    lines = "\n".join(f"- {k}: {v}" for k, v in (versions or package_versions()).items())
+    versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
     path = dest / "README.md"
     path.write_text(
         f"# {env_id} — {title}\n\n"
@@ -190,7 +189,7 @@ def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None =
         f"{summary['updates']} updates, {summary['wall_s']:.0f} s wall time on the machine "
         f"that trained it. The full configuration is `config.json`; `summary.json` holds "
         f"the training command's own report. `log.csv` keeps every {LOG_STRIDE}th row of "
-        f"the per-update log.\n\nPackage versions:\n{lines}\n"
+        f"the per-update log.\n\nPackage versions:\n{versions}\n"
     )
     return path
 

@@ -272,11 +272,14 @@ def load_study(path: str | Path, **kwargs) -> Study:
     return parse_study(path.read_text(), where=str(path), **kwargs)
 
 
-def _check_recipes(table: Any, where: str, envs: list[str] | None = None) -> dict[str, str]:
+def _check_recipes(table: Any, where: str, envs: set[str] | None = None) -> dict[str, str]:
     """A ``recipes`` table (env id -> the name of a shipped recipe), checked; ``envs``: the
     study's environments, which a top-level table must keep to."""
     if not isinstance(table, dict):
         _fail(where, "must be a table env_id -> recipe name")
+    from learners.checkpoint import shipped_recipes
+
+    shipped = shipped_recipes() if table else []
     for env_id, name in table.items():
         if env_id not in safenav.ENV_IDS:
             _fail(where, f"unknown environment {env_id!r}; known: {list(safenav.ENV_IDS)}")
@@ -285,9 +288,7 @@ def _check_recipes(table: Any, where: str, envs: list[str] | None = None) -> dic
         if not isinstance(name, str) or not name.isidentifier():
             _fail(where, f"{env_id!r}: the recipe must be a name such as \"paper\", "
                          f"got {name!r}")
-        from learners.checkpoint import shipped_recipes
-
-        have = sorted({r for e, r, _ in shipped_recipes() if e == env_id})
+        have = sorted({r for e, r, _ in shipped if e == env_id})
         if name not in have:
             _fail(where, f"{env_id!r}: no shipped recipe {name!r}; shipped for it: "
                          f"{have or 'none but the default'} (learners/pretrained/)")
@@ -356,11 +357,8 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
 
     # Tables may name any environment or method of the file's own [study] (or its
     # profile): a command line that narrows the study (--envs, --methods) keeps them valid.
-    file_envs = envs + [e for e in _as_list(st_file.get("envs", []), f"{where} [study].envs")
-                        if e not in envs]
-    file_methods = methods + [m for m in _as_list(st_file.get("methods", []),
-                                                  f"{where} [study].methods")
-                              if m not in methods]
+    file_envs = {*envs, *_as_list(st_file.get("envs", []), f"{where} [study].envs")}
+    file_methods = {*methods, *_as_list(st_file.get("methods", []), f"{where} [study].methods")}
     env_opts = doc.get("env_options", {})
     for e in env_opts:
         if e not in file_envs:
