@@ -223,13 +223,15 @@ def _round(x: float, digits: int | None) -> float:
     return x if x != x else round(x, digits)  # NaN (a summary without timings) stays NaN
 
 
-def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
+def summary_table(root: Path = PRETRAINED_DIR,
+                  recovery_window: tuple[int, int] | None = None) -> pd.DataFrame:
     """Training cost and final training-window rates of every run under ``root``.
 
     A run is a directory holding ``summary.json``, ``config.json`` and ``log.csv`` (the
     shipped layout by default, whose rows name the recipe, or e.g. a study's ``policies/``
     folder, whose rows name the run's directory). A summary without a wall time reads NaN
-    there.
+    there. ``recovery_window = (start, end)`` adds the guard's recovery share over the
+    Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`).
     """
     root = Path(root)
     rows = []
@@ -247,10 +249,43 @@ def summary_table(root: Path = PRETRAINED_DIR) -> pd.DataFrame:
                      "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
-                     **stage2_diagnostics(read_log(d / "log.csv"))})
+                     **diagnostics(read_log(d / "log.csv"), recovery_window)})
     if root == PRETRAINED_DIR:  # by environment, its default recipe first
         rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)
+
+
+def diagnostics(log: pd.DataFrame, recovery_window: tuple[int, int] | None) -> dict:
+    out = stage2_diagnostics(log)
+    if recovery_window is not None:
+        start, end = recovery_window
+        out[f"S2 recovery {start:,}-{end:,}"] = recovery_share(log, start, end)
+    return out
+
+
+def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
+    """Mean of the guard's ``recovery`` flag over the Stage-2 log rows with ``start <=
+    env_step < end``: how often the certificate guard ascended J1 alone in that stretch of
+    training. NaN for a run without a guard or without Stage-2 rows there (e.g. a run still
+    training)."""
+    if "recovery" not in log:
+        return float("nan")
+    rows = log[(log.stage == "stage2") & (log.env_step >= start) & (log.env_step < end)]
+    flags = rows.recovery.dropna()
+    return round(float(flags.mean()), 2) if len(flags) else float("nan")
+
+
+def parse_window(text: str) -> tuple[int, int]:
+    """``"800000:1000000"`` -> ``(800000, 1000000)``; a clear error otherwise."""
+    start, sep, end = text.partition(":")
+    try:
+        window = (int(start.replace("_", "")), int(end.replace("_", "")))
+    except ValueError:
+        window = None
+    if not sep or window is None or not 0 <= window[0] < window[1]:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: write START:END in env steps with 0 <= START < END, e.g. 800000:1000000")
+    return window
 
 
 def stage2_diagnostics(log: pd.DataFrame, window: int = 1_000) -> dict[str, float]:
@@ -288,9 +323,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", nargs="?", const=PRETRAINED_DIR, default=None, type=Path,
                     metavar="ROOT", help="print the training cost of every shipped policy "
                     "(or of every run under ROOT) and exit")
+    ap.add_argument("--recovery-window", type=parse_window, default=None, metavar="START:END",
+                    help="with --summary: add the certificate guard's recovery share over "
+                    "the Stage-2 log rows with START <= env step < END")
     args = ap.parse_args(argv)
+    if args.recovery_window is not None and args.summary is None:
+        ap.error("--recovery-window needs --summary")
     if args.summary is not None:
-        t = summary_table(args.summary)
+        t = summary_table(args.summary, args.recovery_window)
         print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))
         for row in t.itertuples(index=False):
             print("| " + " | ".join(str(v) for v in row) + " |")

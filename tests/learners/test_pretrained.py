@@ -1,6 +1,7 @@
 """Shipped weights: layout, loading through the public API, the slim checkpoint, errors;
 and (slow) a short retraining that must reach a documented bar."""
 
+import argparse
 import warnings
 
 import gymnasium as gym
@@ -209,6 +210,21 @@ def test_stage2_diagnostics_read_the_log():
     guarded = pd.concat([s1, s2.assign(recovery=[1, 0, 0, 1, 0, 0, 0, 0, 0, 0])])
     assert stage2_diagnostics(guarded, window=5)["S2 recovery"] == 0.2
     assert np.isnan(stage2_diagnostics(s1)["cert end S2"])
+
+
+def test_recovery_share_over_an_env_step_window():
+    from learners.reproduce import parse_window, recovery_share
+
+    log = pd.DataFrame({"stage": ["stage1"] * 2 + ["stage2"] * 6,
+                        "env_step": [100, 200, 300, 400, 500, 600, 700, 800],
+                        "recovery": [None, None, 1, 1, 0, 0, 0, 1]})
+    assert recovery_share(log, 400, 800) == 0.25      # 400, 500, 600, 700: one of four
+    assert recovery_share(log, 0, 300) != recovery_share(log, 0, 300)   # no Stage-2 rows
+    assert np.isnan(recovery_share(log.drop(columns="recovery"), 0, 900))
+    assert parse_window("800_000:1000000") == (800_000, 1_000_000)
+    for bad in ("800000", "1000:800", "a:b", "-1:5"):
+        with pytest.raises(argparse.ArgumentTypeError, match="START:END"):
+            parse_window(bad)
 
 
 def test_read_log_types_the_stage2_status_column_without_guessing(tmp_path):
