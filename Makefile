@@ -108,12 +108,14 @@ results: $(STAMP)
 	$(VPY) -m learners.averaging "results/auv_fast/policies/AUV2D-v0/1.2M steps, 2 threads/cac"
 	$(VPY) -m studies.ablations --config studies/configs/auv_fast.toml
 	$(VPY) -m studies.ablations --config studies/configs/auv_small.toml --train-missing --workers 2
-	for s in 10 11 12 13 15 16; do $(VPY) -m learners.averaging "results/auv_small/policies/AUV2D-v0/seed $$s/cac" || exit 1; done
+	for s in 10 11 12 13 15 16 17 18; do $(VPY) -m learners.averaging "results/auv_small/policies/AUV2D-v0/seed $$s/cac" || exit 1; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_small.toml
 	$(VPY) -m studies.collisions results/auv_small
 	$(VPY) -m studies.ablations --config studies/configs/auv_small_fast.toml --train-missing --workers 1
 	$(VPY) -m studies.seeds results/auv_anneal results/auv_small --success-target 0.9 --collision-target 0.05 --out results/auv_anneal_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_ship_select.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_ship_select2.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_fresh_default.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_methods.toml --train-missing --workers 2
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
