@@ -390,10 +390,17 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
             _fail(vw, f"unknown key(s) {sorted(bad)}; known: {sorted(_VARIANT_KEYS)}")
         # Restrictions are checked against what exists, not against study.envs/methods, so
         # that a profile or --methods may narrow the study without editing every variant.
-        for key, allowed in (("envs", list(safenav.ENV_IDS)), ("methods", M.known_methods())):
+        # A variant can only narrow the file's own study: a name missing there would be
+        # dropped without a row, so it is an error.
+        for key, allowed, own in (("envs", list(safenav.ENV_IDS), file_envs),
+                                  ("methods", M.known_methods(), file_methods)):
             for x in _as_list(v.get(key, []), f"{vw}.{key}"):
                 if x not in allowed:
                     _fail(vw, f"unknown {key[:-1]} {x!r}; known: {allowed}")
+                if x not in own:
+                    _fail(vw, f"{key} names {x!r}, which is not in the file's study.{key} "
+                              f"{sorted(own)}: a variant can only narrow the study; add "
+                              f"{x!r} to [study].{key}")
         if not isinstance(v.get("optional", False), bool):
             _fail(vw, f"optional must be true or false, got {v['optional']!r}")
         if not isinstance(v.get("retrain", False), bool):

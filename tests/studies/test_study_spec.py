@@ -190,3 +190,18 @@ def test_scaled_model_multiplies_parameters():
     assert m.params.current == true.params.current  # the episode's current is kept
     with pytest.raises(ValueError, match="no parameter 'massa'"):
         scaled_model(true, {"massa": 1.1})
+
+
+def test_variant_naming_a_method_or_env_its_study_lacks_is_an_error():
+    """A variant only narrows its study: a method or environment missing from the file's
+    [study] would be dropped without a row, so it fails, naming what to add."""
+    with pytest.raises(StudyError, match=r"'cbf_qp', which is not in the file's study\.methods "
+                                         r"\['nominal'\].*add 'cbf_qp' to \[study\]\.methods"):
+        parse(GOOD + '\n[[variants]]\nname = "a"\nmethods = ["nominal", "cbf_qp"]\n')
+    with pytest.raises(StudyError, match=r"add 'safenav/AUV2D-v0' to \[study\]\.envs"):
+        parse(GOOD + '\n[[variants]]\nname = "a"\nenvs = ["safenav/AUV2D-v0"]\n')
+    # narrowing on the command line keeps such a variant valid
+    two = GOOD.replace('methods = ["nominal"]', 'methods = ["nominal", "cbf_qp"]')
+    s = parse(two + '\n[[variants]]\nname = "a"\nmethods = ["cbf_qp"]\n'
+              '[[variants]]\nname = "b"\n', overrides={"methods": ["nominal"]})
+    assert [(r.variant, r.method) for r in s.runs] == [("b", "nominal")]
