@@ -357,8 +357,11 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
 
     # Tables may name any environment or method of the file's own [study] (or its
     # profile): a command line that narrows the study (--envs, --methods) keeps them valid.
-    file_envs = {*envs, *_as_list(st_file.get("envs", []), f"{where} [study].envs")}
-    file_methods = {*methods, *_as_list(st_file.get("methods", []), f"{where} [study].methods")}
+    raw = doc.get("study", {})  # before the profile, which may narrow it too
+    file_envs = {*envs, *_as_list(st_file.get("envs", []), f"{where} [study].envs"),
+                 *_as_list(raw.get("envs", []), f"{where} [study].envs")}
+    file_methods = {*methods, *_as_list(st_file.get("methods", []), f"{where} [study].methods"),
+                    *_as_list(raw.get("methods", []), f"{where} [study].methods")}
     env_opts = doc.get("env_options", {})
     for e in env_opts:
         if e not in file_envs:

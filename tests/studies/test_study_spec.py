@@ -205,3 +205,7 @@ def test_variant_naming_a_method_or_env_its_study_lacks_is_an_error():
     s = parse(two + '\n[[variants]]\nname = "a"\nmethods = ["cbf_qp"]\n'
               '[[variants]]\nname = "b"\n', overrides={"methods": ["nominal"]})
     assert [(r.variant, r.method) for r in s.runs] == [("b", "nominal")]
+    # and so does a profile that narrows the study
+    prof = (two + '\n[profiles.quick]\nmethods = ["nominal"]\n'
+            '[[variants]]\nname = "a"\nmethods = ["cbf_qp"]\n[[variants]]\nname = "b"\n')
+    assert parse(prof, profile="quick").runs == parse(prof, overrides={"methods": ["nominal"]}).runs
