@@ -18,6 +18,8 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
     python -m learners.reproduce --recipe paper          # AUV2D's paper recipe, every method
     python -m learners.reproduce --summary              # training cost of what is shipped
+    python -m learners.reproduce --summary results/auv_small/policies \
+        --recovery-window 800000:1000000                # + the guard's recovery share there
 """
 
 from __future__ import annotations
