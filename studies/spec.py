@@ -357,11 +357,11 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
 
     # Tables may name any environment or method of the file's own [study] (or its
     # profile): a command line that narrows the study (--envs, --methods) keeps them valid.
-    raw = doc.get("study", {})  # before the profile, which may narrow it too
-    file_envs = {*envs, *_as_list(st_file.get("envs", []), f"{where} [study].envs"),
-                 *_as_list(raw.get("envs", []), f"{where} [study].envs")}
-    file_methods = {*methods, *_as_list(st_file.get("methods", []), f"{where} [study].methods"),
-                    *_as_list(raw.get("methods", []), f"{where} [study].methods")}
+    def file_names(key: str, current: list[str]) -> set[str]:  # [study], profile, CLI
+        return {*current, *(x for table in (doc.get("study", {}), st_file)
+                            for x in _as_list(table.get(key, []), f"{where} [study].{key}"))}
+
+    file_envs, file_methods = file_names("envs", envs), file_names("methods", methods)
     env_opts = doc.get("env_options", {})
     for e in env_opts:
         if e not in file_envs:
@@ -391,10 +391,10 @@ def parse_study(text: str, *, where: str = "<study>", profile: str | None = None
         bad = set(v) - _VARIANT_KEYS
         if bad:
             _fail(vw, f"unknown key(s) {sorted(bad)}; known: {sorted(_VARIANT_KEYS)}")
-        # Restrictions are checked against what exists, not against study.envs/methods, so
-        # that a profile or --methods may narrow the study without editing every variant.
-        # A variant can only narrow the file's own study: a name missing there would be
-        # dropped without a row, so it is an error.
+        # A variant's restriction must name what exists and what the file's own study (or
+        # its profile) names: a name missing there would be dropped without a row. It is
+        # not checked against the narrowed study, so a profile or --methods may narrow the
+        # study without editing every variant.
         for key, allowed, own in (("envs", list(safenav.ENV_IDS), file_envs),
                                   ("methods", M.known_methods(), file_methods)):
             for x in _as_list(v.get(key, []), f"{vw}.{key}"):

@@ -219,7 +219,7 @@ def test_recovery_share_over_an_env_step_window():
                         "env_step": [100, 200, 300, 400, 500, 600, 700, 800],
                         "recovery": [None, None, 1, 1, 0, 0, 0, 1]})
     assert recovery_share(log, 400, 800) == 0.25      # 400, 500, 600, 700: one of four
-    assert recovery_share(log, 0, 300) != recovery_share(log, 0, 300)   # no Stage-2 rows
+    assert np.isnan(recovery_share(log, 0, 300))                         # no Stage-2 rows
     assert np.isnan(recovery_share(log.drop(columns="recovery"), 0, 900))
     assert parse_window("800_000:1000000") == (800_000, 1_000_000)
     for bad in ("800000", "1000:800", "a:b", "-1:5"):

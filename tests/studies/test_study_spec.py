@@ -208,4 +208,4 @@ def test_variant_naming_a_method_or_env_its_study_lacks_is_an_error():
     # and so does a profile that narrows the study
     prof = (two + '\n[profiles.quick]\nmethods = ["nominal"]\n'
             '[[variants]]\nname = "a"\nmethods = ["cbf_qp"]\n[[variants]]\nname = "b"\n')
-    assert parse(prof, profile="quick").runs == parse(prof, overrides={"methods": ["nominal"]}).runs
+    assert [(r.variant, r.method) for r in parse(prof, profile="quick").runs] == [("b", "nominal")]
