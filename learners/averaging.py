@@ -14,6 +14,19 @@ function of the run, and its held-out evaluation is as unbiased as the final pol
 For a two-stage method (``cac``, ``unrestricted``) the window must lie inside Stage 2 (the
 Stage-1 policy is the safety-only policy); a window that reaches into Stage 1 is an error.
 The file's metadata records the averaged files and their env steps (``averaged``).
+
+    python -m learners.averaging RUN_DIR --committee [--last-fraction 0.25] [--out FILE]
+
+writes instead the *committee* of the same window, ``RUN_DIR/policy_committee.npz``
+(:func:`committee_policy`): an output ensemble, not a weight average. Its action is
+``tanh(mean_k mu_k(obs))``, the tanh of the members' mean pre-tanh outputs (the means of
+their Gaussians), so a member that stalls or collides in a state is outvoted there by the
+others, where a weight average can land between members on a network that behaves like
+none of them. It is written in the ``policy.npz`` format as one wider network, exactly: the
+first layer stacks the members' first layers, each hidden layer is block-diagonal in
+theirs, and the output layer is ``(1/K) [W_1 ... W_K]`` with the mean of their biases
+(K members of width h cost a K h-wide network, ~0.3 ms per step in numpy for K = 9, h =
+128). Like the average it needs no evaluation, so its held-out evaluation is unbiased.
 """
 
 from __future__ import annotations
@@ -25,11 +38,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import scipy.linalg
 
 from controllers.policy import load_policy
 from learners.config import TrainConfig
 
-__all__ = ["average_policy", "averaging_window", "run_config", "run_policies"]
+__all__ = ["average_policy", "averaging_window", "committee_policy", "run_config",
+           "run_policies"]
 
 _SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
 
@@ -87,6 +102,44 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
     """Average the policies of the last ``last_fraction`` of ``run_dir``'s env steps
     (module docstring); returns the written file."""
     run_dir = Path(run_dir)
+    window, layers, ref = _window_layers(run_dir, last_fraction)
+    shapes = [(w.shape, b.shape) for w, b in layers[-1]]
+    averaged = {}
+    for i in range(len(shapes)):
+        for j, name in enumerate(("weight", "bias")):
+            averaged[f"layer{i}_{name}"] = np.mean(
+                [lay[i][j].astype(np.float64) for lay in layers], axis=0).astype(np.float32)
+    return _write(run_dir, window, ref, averaged, "averaged", last_fraction, out, command)
+
+
+def committee_policy(run_dir: str | Path, last_fraction: float = 0.25,
+                     out: str | Path | None = None, command: str | None = None) -> Path:
+    """Write the committee of the policies of the last ``last_fraction`` of ``run_dir``'s
+    env steps, ``tanh(mean_k mu_k(obs))``, as one block-structured network in the
+    ``policy.npz`` format (module docstring); returns the written file."""
+    run_dir = Path(run_dir)
+    window, layers, ref = _window_layers(run_dir, last_fraction)
+    k, n = len(layers), len(layers[0])
+    if n < 2:
+        raise ValueError(f"{window[-1][1]}: a committee needs at least one hidden layer")
+    arrays = {}
+    for i in range(n):
+        ws = [lay[i][0].astype(np.float64) for lay in layers]
+        bs = [lay[i][1].astype(np.float64) for lay in layers]
+        if i == 0:
+            w, b = np.concatenate(ws, axis=0), np.concatenate(bs)
+        elif i < n - 1:
+            w, b = scipy.linalg.block_diag(*ws), np.concatenate(bs)
+        else:
+            w, b = np.concatenate(ws, axis=1) / k, np.mean(bs, axis=0)
+        arrays[f"layer{i}_weight"] = w.astype(np.float32)
+        arrays[f"layer{i}_bias"] = b.astype(np.float32)
+    return _write(run_dir, window, ref, arrays, "committee", last_fraction, out, command)
+
+
+def _window_layers(run_dir: Path, last_fraction: float):
+    """The window's ``(env steps, path)`` list, each member's layers and the last member's
+    metadata, after checking that the members share an architecture and spaces."""
     window = averaging_window(run_dir, last_fraction)
     layers, metas = zip(*(load_policy(p) for _, p in window), strict=True)
     shapes, ref = [(w.shape, b.shape) for w, b in layers[-1]], metas[-1]
@@ -97,20 +150,24 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
         for field in ("env_id", "observation_space", "action_space"):
             if m.get(field) != ref.get(field):
                 raise ValueError(f"{p}: {field} differs from {window[-1][1]}'s")
-    averaged = {}
-    for i in range(len(shapes)):
-        for j, name in enumerate(("weight", "bias")):
-            averaged[f"layer{i}_{name}"] = np.mean(
-                [lay[i][j].astype(np.float64) for lay in layers], axis=0).astype(np.float32)
+    return window, layers, ref
+
+
+def _write(run_dir: Path, window, ref: dict, arrays: dict, kind: str, last_fraction: float,
+           out: str | Path | None, command: str | None) -> Path:
+    """Write ``arrays`` as ``RUN_DIR/policy_<kind>.npz`` (or ``out``), recording the window
+    under ``metadata[kind]``."""
     meta = dict(ref)
-    meta["averaged"] = {"last_fraction": float(last_fraction),
-                        "env_steps": [int(s) for s, _ in window],
-                        "files": [str(p) for _, p in window]}
-    meta["command"] = command or f"learners.averaging.average_policy({str(run_dir)!r}, " \
+    meta["n_layers"] = len(arrays) // 2
+    meta[kind] = {"last_fraction": float(last_fraction),
+                  "env_steps": [int(s) for s, _ in window],
+                  "files": [str(p) for _, p in window]}
+    function = "average_policy" if kind == "averaged" else "committee_policy"
+    meta["command"] = command or f"learners.averaging.{function}({str(run_dir)!r}, " \
                                  f"last_fraction={last_fraction!r})"
-    out = Path(out) if out is not None else run_dir / "policy_averaged.npz"
+    out = Path(out) if out is not None else run_dir / f"policy_{kind}.npz"
     tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez(tmp, metadata=np.array(json.dumps(meta)), **averaged)
+    np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
     tmp.replace(out)
     return out
 
@@ -123,18 +180,24 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("run_dir", type=Path, help="a training run directory with snapshots/")
     ap.add_argument("--last-fraction", type=float, default=0.25,
                     help="average the snapshots of this last fraction of the run's env steps")
+    ap.add_argument("--committee", action="store_true",
+                    help="write the committee (output ensemble) of the window instead, "
+                         "RUN_DIR/policy_committee.npz")
     ap.add_argument("--out", type=Path, default=None,
-                    help="output file (default RUN_DIR/policy_averaged.npz)")
+                    help="output file (default RUN_DIR/policy_averaged.npz, or "
+                         "policy_committee.npz with --committee)")
     args = ap.parse_args(argv)
     command = shlex.join(["python", "-m", "learners.averaging",
                           *(argv if argv is not None else sys.argv[1:])])
+    write, kind = ((committee_policy, "committee") if args.committee
+                   else (average_policy, "averaged"))
     try:
-        path = average_policy(args.run_dir, args.last_fraction, args.out, command=command)
+        path = write(args.run_dir, args.last_fraction, args.out, command=command)
     except (ValueError, FileNotFoundError) as e:
         sys.exit(f"error: {e}")
-    meta = load_policy(path)[1]["averaged"]
-    steps = meta["env_steps"]
-    print(f"averaged {len(steps)} policies ({steps[0]:,} to {steps[-1]:,} env steps) -> {path}")
+    steps = load_policy(path)[1][kind]["env_steps"]
+    verb = "averaged" if kind == "averaged" else "committee of"
+    print(f"{verb} {len(steps)} policies ({steps[0]:,} to {steps[-1]:,} env steps) -> {path}")
     return path
 
 

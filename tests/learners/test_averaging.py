@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import learners
+from controllers.policy import load_policy
 from learners import averaging
 
 ENV = "safenav/Nav2D-v0"
@@ -86,6 +87,53 @@ def test_bad_windows_and_files_are_refused_with_the_fix(run, tmp_path):
              **arrays)
     with pytest.raises(ValueError, match="layers differ"):
         averaging.average_policy(bad, last_fraction=0.5)
+    with pytest.raises(ValueError, match="layers differ"):
+        averaging.committee_policy(bad, last_fraction=0.5)
+    with pytest.raises(ValueError, match="inside Stage 1"):
+        averaging.committee_policy(run, last_fraction=0.9)
+
+
+def _members_action(paths, obs):
+    """tanh of the members' mean pre-tanh output, computed member by member."""
+    pre = []
+    for p in paths:
+        x = obs.astype(np.float64)
+        layers, _ = load_policy(p)
+        for i, (w, b) in enumerate(layers):
+            x = w.astype(np.float64) @ x + b
+            if i < len(layers) - 1:
+                x = np.maximum(x, 0.0)
+        pre.append(x)
+    return np.tanh(np.mean(pre, axis=0))
+
+
+def test_committee_acts_as_the_tanh_of_its_members_mean_output(run):
+    import gymnasium as gym
+
+    import controllers
+    import safenav  # noqa: F401  (registers the environments)
+
+    path = averaging.committee_policy(run, last_fraction=0.5)
+    assert path == run / "policy_committee.npz"
+    arrays, meta = _arrays(path)
+    window = [p for s, p in averaging.run_policies(run) if s >= 600]
+    assert meta["committee"]["files"] == [str(p) for p in window] and len(window) >= 3
+    assert meta["n_layers"] == len(load_policy(window[-1])[0])
+    hidden = load_policy(window[-1])[0][0][0].shape[0]
+    assert arrays["layer0_weight"].shape[0] == len(window) * hidden
+    env = gym.make(ENV)
+    pi = controllers.make("policy", env, checkpoint=path)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        obs = env.observation_space.sample().astype(np.float32) * rng.uniform(0.1, 1.0)
+        np.testing.assert_allclose(pi.act(obs), _members_action(window, obs), atol=2e-5)
+    # the committee is not its last member
+    one = _members_action(window[-1:], obs)
+    assert not np.allclose(one, _members_action(window, obs), atol=1e-4)
+    assert averaging.main([str(run), "--committee", "--last-fraction", "0.5", "--out",
+                           str(run / "c.npz")]) == run / "c.npz"
+    np.testing.assert_array_equal(_arrays(run / "c.npz")[0]["layer1_weight"],
+                                  arrays["layer1_weight"])
 
 
 def test_stage2_start():
