@@ -103,6 +103,19 @@ def evaluate(spec: dict[str, Any], seed: int, repeat: int = 0, record: bool = Fa
     return rec, traj
 
 
+def _limit_worker_threads() -> None:
+    """One BLAS / OpenMP thread per worker: each worker is meant to take one core.
+
+    The variables must be in the environment the workers *start* from. numpy's OpenBLAS
+    reads them once, when numpy is imported, and a forkserver child has numpy imported
+    (from the server) before any pool initializer runs; measured here, each worker then ran
+    two OpenBLAS threads, and a 1152 x 1152 float32 matrix-vector product took 2.1-2.6 ms
+    instead of 0.73 ms beside a study. A variable the user has set is left as it is.
+    """
+    for var in _THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
 def _init_worker() -> None:
     for var in _THREAD_VARS:
         os.environ[var] = "1"
@@ -124,6 +137,7 @@ def _local_pool(tasks: list[tuple], workers: int) -> Iterator[tuple]:
     import concurrent.futures as cf
     import multiprocessing as mp
 
+    _limit_worker_threads()  # before the forkserver (or a spawned worker) starts
     method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
     window = 4 * workers

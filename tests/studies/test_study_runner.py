@@ -142,3 +142,35 @@ def test_resume_after_sigkill(tmp_path):
     fresh_csv = pd.read_csv(tmp_path / "fresh" / "episodes.csv")
     pd.testing.assert_frame_equal(_comparable(killed), _comparable(fresh_csv))
     assert len(fresh) == total
+
+
+_WORKER_ENV = """
+import json, os, sys
+sys.path.insert(0, {root!r})
+from studies.runner import _local_pool
+
+def environ_at_start(_):
+    with open(f"/proc/{{os.getpid()}}/environ", "rb") as f:
+        pairs = dict(e.split(b"=", 1) for e in f.read().split(b"\\0") if b"=" in e)
+    return {{k.decode(): pairs.get(k, b"").decode() for k in (b"OPENBLAS_NUM_THREADS",
+                                                          b"OMP_NUM_THREADS")}}
+
+if __name__ == "__main__":
+    import studies.runner as r
+    r._evaluate_task = environ_at_start
+    print(json.dumps(list(_local_pool([0, 1], 2))))
+"""
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc (Linux)")
+def test_local_pool_workers_start_with_one_blas_thread(tmp_path):
+    # A fresh interpreter without the thread variables: the workers must *start* with them
+    # (numpy reads them at import, before any pool initializer runs).
+    script = tmp_path / "pool_env.py"
+    script.write_text(_WORKER_ENV.format(root=str(ROOT)))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, str(script)], env=env, capture_output=True,
+                         text=True, timeout=120, check=True).stdout
+    rows = json.loads(out.strip().splitlines()[-1])
+    assert rows == [{"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}] * 2
