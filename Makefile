@@ -116,6 +116,8 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_ship_select.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_ship_select2.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_fresh_default.toml --workers 2
+	for s in 10 11 12 13 15 16 17 18; do $(VPY) -m learners.averaging "results/auv_small/policies/AUV2D-v0/seed $$s/cac" --committee || exit 1; done
+	$(VPY) -m studies.ablations --config studies/configs/auv_committee.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_methods.toml --train-missing --workers 2
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration

@@ -25,8 +25,9 @@ others, where a weight average can land between members on a network that behave
 none of them. It is written in the ``policy.npz`` format as one wider network, exactly: the
 first layer stacks the members' first layers, each hidden layer is block-diagonal in
 theirs, and the output layer is ``(1/K) [W_1 ... W_K]`` with the mean of their biases
-(K members of width h cost a K h-wide network, ~0.3 ms per step in numpy for K = 9, h =
-128). Like the average it needs no evaluation, so its held-out evaluation is unbiased.
+(K members of width h cost a K h-wide network: for K = 9, h = 128, 0.58 ms per action
+against one member's 0.05 ms, measured with numpy on one thread beside a study). Like the
+average it needs no evaluation, so its held-out evaluation is unbiased.
 """
 
 from __future__ import annotations
