@@ -55,7 +55,7 @@ results: $(STAMP)
 	    --out results/compare_auv_mpc
 	$(VPY) -m studies.collisions results/compare_auv500_learned
 	$(VPY) -m studies.robustness --envs safenav/AUV2D-v0 \
-	    --methods nominal,cbf_qp,cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
+	    --methods nominal,cbf_qp,mpc_cbf,cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
 	    --workers 2 --out results/robustness_auv
 	$(VPY) -m studies.compare --config studies/configs/compare_auv_paper.toml --full \
 	    --out results/compare_auv500_paper
