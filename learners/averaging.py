@@ -25,9 +25,9 @@ others, where a weight average can land between members on a network that behave
 none of them. It is written in the ``policy.npz`` format as one wider network, exactly: the
 first layer stacks the members' first layers, each hidden layer is block-diagonal in
 theirs, and the output layer is ``(1/K) [W_1 ... W_K]`` with the mean of their biases
-(K members of width h cost a K h-wide network: for K = 9, h = 128, 0.58 ms per action
-against one member's 0.05 ms, measured with numpy on one thread beside a study). Like the
-average it needs no evaluation, so its held-out evaluation is unbiased.
+(K members of width h cost a K h-wide network, whose hidden layers take about K^2 times
+one member's multiply-adds; a study's `ms/step` columns show the cost). Like the average
+it needs no evaluation, so its held-out evaluation is unbiased.
 """
 
 from __future__ import annotations
@@ -104,9 +104,8 @@ def average_policy(run_dir: str | Path, last_fraction: float = 0.25,
     (module docstring); returns the written file."""
     run_dir = Path(run_dir)
     window, layers, ref = _window_layers(run_dir, last_fraction)
-    shapes = [(w.shape, b.shape) for w, b in layers[-1]]
     averaged = {}
-    for i in range(len(shapes)):
+    for i in range(len(layers[-1])):
         for j, name in enumerate(("weight", "bias")):
             averaged[f"layer{i}_{name}"] = np.mean(
                 [lay[i][j].astype(np.float64) for lay in layers], axis=0).astype(np.float32)

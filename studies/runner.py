@@ -108,17 +108,15 @@ def _limit_worker_threads() -> None:
 
     The variables must be in the environment the workers *start* from. numpy's OpenBLAS
     reads them once, when numpy is imported, and a forkserver child has numpy imported
-    (from the server) before any pool initializer runs; measured here, each worker then ran
-    two OpenBLAS threads, and a 1152 x 1152 float32 matrix-vector product took 2.1-2.6 ms
-    instead of 0.73 ms beside a study. A variable the user has set is left as it is.
+    (from the server) before any pool initializer runs, so setting them there came too late
+    and each worker ran two OpenBLAS threads. A variable the user has set is left as it is.
     """
     for var in _THREAD_VARS:
         os.environ.setdefault(var, "1")
 
 
 def _init_worker() -> None:
-    for var in _THREAD_VARS:
-        os.environ[var] = "1"
+    # The thread variables are already in the worker's environment (_limit_worker_threads).
     if "torch" in sys.modules:  # imported later, torch reads OMP_NUM_THREADS itself
         sys.modules["torch"].set_num_threads(1)
 
