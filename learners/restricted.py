@@ -19,8 +19,9 @@ the problem becomes two-dimensional:
 
 with ``a = Q^T g1 / ||g1||``, ``b = Q^T g2 / ||g2||`` (unit vectors) and ``c = delta * ||a||``
 (``= delta``). That problem is built once with cvxpy DPP parameters and re-solved with
-Clarabel (``warm_start=False``: MEASURED.md records warm-started failures). cvxpy never sees
-the full parameter vector.
+Clarabel (``warm_start=False``: warm-started solves failed in development tests); each
+solve writes ``b`` into cvxpy's compiled problem (:class:`_Reduced`). cvxpy never sees the
+full parameter vector.
 
 Degenerate inputs have fixed, documented results (no solver call):
 
@@ -304,7 +305,20 @@ _POSITIVE_VALUE = 1e-10
 
 
 class _Reduced:
-    """The two-variable problem, built once (DPP) and re-solved."""
+    """The two-variable problem, built once (DPP) and re-solved.
+
+    cvxpy's per-solve cost here is almost all in applying the parameters to its compiled
+    program (sparse-tensor products), not in Clarabel. Within one training only ``b``
+    changes (``a = (1, 0)`` always and ``c = delta``), the constraint data do not depend
+    on ``b``, and the compiled objective vector is a signed selection of it. So for each
+    ``(a, c)`` and solver settings cvxpy compiles the problem once; the selection is read
+    off its compilations at ``b = 0, e1, e2`` and checked; and each solve writes
+    ``q[rows] = sign * b[index]`` (exact negations or copies) into the compiled data,
+    hands it to cvxpy's own Clarabel interface and unpacks the result through cvxpy's
+    inverse chain. Clarabel gets the input ``problem.solve`` would build, bit for bit
+    (tested). If the compiled objective is not such a selection (another cvxpy version),
+    every solve goes through ``problem.solve``.
+    """
 
     def __init__(self) -> None:
         self.z = cp.Variable(2, name="z")
@@ -317,9 +331,54 @@ class _Reduced:
         )
         if not self.problem.is_dpp():
             raise RuntimeError("the reduced Eq. (3) problem is not DPP")
+        # (a, c, settings) -> (data, chain, inverse data, objective map), or None
+        self._compiled: dict[tuple, tuple | None] = {}
+
+    def _compile(self, a: np.ndarray, c: float, settings: dict) -> tuple | None:
+        """cvxpy's compiled problem for ``(a, c)`` and the map from ``b`` to its objective
+        vector ``q`` (``q0`` at ``b = 0``, then ``q[rows] = sign * b[index]`` with signs of
+        +-1), or None if the objective is not such a signed selection of ``b``."""
+        self.a.value, self.c.value = a, c
+        compiled = []
+        for b in (np.zeros(2), np.array([1.0, 0.0]), np.array([0.0, 1.0])):
+            self.b.value = b
+            compiled.append(self.problem.get_problem_data(cp.CLARABEL,
+                                                          solver_opts=dict(settings)))
+        (d0, chain, inverse), (d1, _, _), (d2, _, _) = compiled
+        q0, q1, q2 = (np.asarray(d[cp.settings.C], dtype=np.float64) for d in (d0, d1, d2))
+        a_same = all((d[cp.settings.A] != d0[cp.settings.A]).nnz == 0
+                     and np.array_equal(d[cp.settings.B], d0[cp.settings.B]) for d in (d1, d2))
+        if not a_same or np.any(q0 != 0.0):
+            return None
+        rows, index, sign = [], [], []
+        for i, (u, v) in enumerate(zip(q1, q2, strict=True)):
+            if (u != 0.0 and v != 0.0) or abs(u) not in (0.0, 1.0) or abs(v) not in (0.0, 1.0):
+                return None
+            if u != 0.0 or v != 0.0:
+                rows.append(i)
+                index.append(0 if u != 0.0 else 1)
+                sign.append(u if u != 0.0 else v)
+        return d0, chain, inverse, (q0, np.array(rows), np.array(index), np.array(sign))
+
+    def _solve_once(self, a, b, c, settings: dict) -> None:
+        key = (np.asarray(a, dtype=np.float64).tobytes(), float(c), tuple(sorted(settings.items())))
+        if key not in self._compiled:
+            if len(self._compiled) >= 8:  # a new delta: keep the cache small
+                self._compiled.clear()
+            self._compiled[key] = self._compile(a, c, settings)
+        compiled = self._compiled[key]
+        self.a.value, self.b.value, self.c.value = a, b, c
+        if compiled is None:
+            self.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)
+            return
+        data, chain, inverse, (q0, rows, index, sign) = compiled
+        q = q0.copy()
+        q[rows] = sign * np.asarray(b, dtype=np.float64)[index]
+        data = {**data, cp.settings.C: q}
+        solution = chain.solve_via_data(self.problem, data, False, False, dict(settings))
+        self.problem.unpack_results(solution, chain, inverse)
 
     def solve(self, a: np.ndarray, b: np.ndarray, c: float) -> tuple[np.ndarray | None, str]:
-        self.a.value, self.b.value, self.c.value = a, b, c
         status = "not_run"
         # The tight tolerances can make Clarabel stop with a numerical error on a nearly
         # degenerate cone (delta close to 1); its default tolerances are the second try.
@@ -328,7 +387,7 @@ class _Reduced:
                 with warnings.catch_warnings():
                     # cvxpy warns on "optimal_inaccurate"; the status is returned instead.
                     warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)
+                    self._solve_once(a, b, c, settings)
             except cp.error.SolverError as exc:
                 status = f"solver_error:{exc}"
                 continue

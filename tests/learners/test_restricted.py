@@ -253,3 +253,49 @@ def test_preconditioned_without_conflict_is_the_preconditioned_gradient():
 def test_preconditioner_validation(p, match):
     with pytest.raises(ValueError, match=match):
         preconditioned_restricted_step(np.ones(3), np.ones(3), np.asarray(p, dtype=float))
+
+
+def _solve_with_cvxpy(red, a, b, c, opts):
+    """The reference path: ``problem.solve`` on fresh parameter values."""
+    import warnings
+
+    import cvxpy as cp
+
+    red.a.value, red.b.value, red.c.value = a, b, c
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        red.problem.solve(solver=cp.CLARABEL, warm_start=False, **opts)
+    return np.asarray(red.z.value).tobytes(), str(red.problem.status)
+
+
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
+@pytest.mark.parametrize("delta", [0.0, 0.3, 0.95])
+def test_compiled_solve_is_cvxpys_solve_bit_for_bit(delta):
+    """Writing b into the compiled problem gives Clarabel the input problem.solve builds:
+    the same z to the last bit and the same status, at both tolerance settings, for
+    general and nearly (anti)parallel objectives."""
+    rng = np.random.default_rng(7)
+    fast, ref = restricted_module._Reduced(), restricted_module._Reduced()
+    a = np.array([1.0, 0.0])
+    angles = [*rng.uniform(-np.pi, np.pi, 40),
+              *(np.array([0.0, np.pi, np.pi / 2, -np.pi / 2]) + 1e-9)]
+    for opts in (restricted_module.CLARABEL_SETTINGS, {}):
+        for th in angles:
+            b = np.array([math.cos(th), math.sin(th)])
+            fast._solve_once(a, b, delta, opts)
+            got = np.asarray(fast.z.value).tobytes(), str(fast.problem.status)
+            assert got == _solve_with_cvxpy(ref, a, b, delta, opts), th
+    assert all(v is not None for v in fast._compiled.values())  # the compiled path ran
+
+
+def test_compiled_solve_falls_back_to_problem_solve(monkeypatch):
+    """Where the compiled objective is not a signed selection of b (another cvxpy version),
+    every solve goes through problem.solve, with the same results."""
+    red = restricted_module._Reduced()
+    monkeypatch.setattr(red, "_compile", lambda a, c, settings: None)
+    ref = restricted_module._Reduced()
+    a, b = np.array([1.0, 0.0]), np.array([-0.6, 0.8])
+    red._solve_once(a, b, 0.0, {})
+    assert set(red._compiled.values()) == {None}
+    assert (np.asarray(red.z.value).tobytes(), str(red.problem.status)) == \
+        _solve_with_cvxpy(ref, a, b, 0.0, {})
