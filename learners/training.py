@@ -109,6 +109,16 @@ def _field_type(f: dataclasses.Field) -> Any:
     return hints[f.name]
 
 
+def _parse_widths(s: str) -> tuple[int, ...]:
+    """Layer widths as ``128,128`` (also ``[128, 128]`` or ``(128, 128)``)."""
+    body = s.strip().removeprefix("[").removesuffix("]").removeprefix("(").removesuffix(")")
+    try:
+        return tuple(int(x) for x in body.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integer widths such as 128,128; got {s!r}") from None
+
+
 def _parser_for(tp: Any):
     origin = typing.get_origin(tp)
     if tp is bool:
@@ -124,7 +134,7 @@ def _parser_for(tp: Any):
     if tp in (int, float, str):
         return tp
     if origin is tuple:
-        return lambda s: tuple(int(x) for x in s.split(",") if x.strip())
+        return _parse_widths
     if origin is dict:
         return json.loads
     if origin in (typing.Union, types.UnionType):

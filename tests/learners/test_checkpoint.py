@@ -264,3 +264,13 @@ def test_policy_action_noise_is_seeded_and_off_by_default(run_dir):
     for bad in (-0.1, float("nan")):
         with pytest.raises(ValueError, match="action_noise"):
             PolicyController(env, run_dir, action_noise=bad)
+
+
+def test_cli_widths_accept_lists_and_reject_words():
+    from learners.training import build_parser
+
+    p = build_parser()
+    for text in ("128,128", "[128, 128]", "(128,128)"):
+        assert p.parse_args(["--out", "x", "--actor-hidden", text]).actor_hidden == (128, 128)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--out", "x", "--critic-hidden", "wide"])
