@@ -11,7 +11,7 @@ Problem, in Clarabel's form ``min 1/2 z'Pz + q'z  s.t.  Az + s = b, s >= 0`` wit
 ``P`` (upper triangle of ``2 W``, and 0 on ``t``) is fixed. Every CBF coefficient, including
 the slack column, is stored explicitly (zeros too), so one sparsity pattern serves every
 step and ``update(q, A, b)`` replaces values only. Equilibration and presolve are off: a
-reused solver with equilibration on failed ~3% of solves here (MEASURED.md), and presolve
+reused solver with equilibration on failed ~3% of solves in development tests, and presolve
 forbids data updates. The CBF rows arrive row-normalised (``|G_i| = 1``), which is the
 scaling equilibration would otherwise provide.
 """

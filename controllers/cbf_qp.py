@@ -50,7 +50,8 @@ barrier's row count) with every coefficient stored explicitly, and ``update(q, A
 refreshes it each step; rows beyond the barrier's, out of ``max_range``, or implied by
 the input box (``min`` over the box of ``a_i . u + b_i`` is ``>= 0``: they cannot bind, and
 dropping them saves ~4 of ~15 interior-point iterations) are padded to ``0 <= 1``.
-Equilibration is off (a reused, equilibrated solver failed ~3% of solves, MEASURED.md)
+Equilibration is off (a reused, equilibrated solver failed ~3% of solves in development tests; no
+project command reruns that count)
 and presolve is off (it forbids updates). A barrier with more rows than the
 capacity rebuilds the solver once.
 

@@ -10,8 +10,8 @@ look-ahead) and the AUV (relative degree 2, HOCBF):
   from CasADi, one persistent Clarabel solver updated in place), ``passthrough=False`` so
   that every step solves the QP;
 - ``cvxpy-dpp`` — the rows from the same function, then a cvxpy problem built once with
-  Parameters (DPP), solved by CLARABEL with ``warm_start=False`` (MEASURED.md: the default
-  warm start fails ~1% of solves);
+  Parameters (DPP), solved by CLARABEL with ``warm_start=False`` (the default warm start
+  failed ~1% of solves in development tests);
 - ``cvxpy-rebuilt`` — the rows, then a new cvxpy problem every step.
 
 States are drawn near the obstacles with random nominal inputs, so that constraints are

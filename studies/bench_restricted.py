@@ -8,8 +8,8 @@ span{g1, g2}, built once with DPP parameters: ``learners.restricted_direction``)
 the full parameter vector (a fresh problem per solve, as DPP compilation at this size takes
 seconds to minutes), and the closed form. Prints median times, ratios and the maximum
 deviation from the closed form, relative to ||g2||. The full-vector problem is only run up
-to 1e4 parameters (MEASURED.md: ~0.7 s per solve at 1e5, and its DPP build runs out of
-memory there). The target is a reduced solve <= 2 ms median at the actor's real size.
+to 1e4 parameters (at 1e5 it took ~0.7 s per solve in development, and its DPP build ran
+out of memory). The target is a reduced solve <= 2 ms median at the actor's real size.
 """
 
 from __future__ import annotations
@@ -144,8 +144,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     print(
         f"\nfull vector: cvxpy + Clarabel on all n variables, a fresh problem per solve; not "
-        f"run above n = {FULL_MAX_N}\n(MEASURED.md: ~0.7 s per solve at 1e5, and its DPP build "
-        "ran out of memory)."
+        f"run above n = {FULL_MAX_N}\n(at 1e5 it took ~0.7 s per solve in development, and its "
+        "DPP build ran out of memory)."
     )
     if FULL_FAILURES["tight"]:
         print(
