@@ -12,11 +12,19 @@ contact:
 - ``contact_bearing``: the direction of the obstacle or wall it touched, in the body frame,
   degrees in (-180, 180] (0: dead ahead);
 - ``outside_fov``: whether that direction lies outside the range finder's field of view, so
-  that the policy could not see what it hit.
+  that the policy could not see what it hit;
+- ``command``: the mean first action component over the last second before contact, in the
+  normalised action box [-1, 1]: the commanded speed for the unicycle, the surge thrust for
+  the AUV (negative: commanding reverse);
+- ``water_surge``: for the AUV, its surge speed through the water at contact, m/s (the
+  dynamics state's ``u``; NaN for a robot without one). With an ocean current the ground
+  speed ``speed`` is not the water speed: a vehicle moving backwards over the ground while
+  ``water_surge >= 0`` is carried by the current, not driven by its thrust.
 
 It writes ``collisions.csv`` (one row per collision) and ``collisions.md`` (per env, method
 and variant: collisions, the share moving backwards, the share with the contact outside the
-field of view, and the median impact speed and time) beside the study's files. Only the
+field of view, the share of the backwards contacts driven backwards through the water
+(AUV), the median impact speed and time) beside the study's files. Only the
 collision episodes are replayed, so the anatomy covers the study's whole episode set at a
 fraction of its cost.
 """
@@ -69,6 +77,20 @@ def anatomy(states: np.ndarray, obstacles: np.ndarray, bounds, robot_radius: flo
             "contact_gap": float(gaps[k])}
 
 
+def drive(states: np.ndarray, actions: np.ndarray, dt: float,
+          surge_index: int | None, window_s: float = 1.0) -> dict[str, float]:
+    """What drove a robot into its contact: ``command``, the mean first action component
+    over the last ``window_s`` seconds (normalised; the commanded speed or surge thrust),
+    and ``water_surge``, the surge speed through the water at the last state
+    (``states[-1, surge_index]``; NaN when ``surge_index`` is None)."""
+    actions = np.asarray(actions, dtype=float)
+    if actions.ndim != 2 or len(actions) == 0:
+        raise ValueError(f"actions must be (T >= 1, k) rows; got shape {actions.shape}")
+    k = max(1, int(round(window_s / dt)))
+    surge = math.nan if surge_index is None else float(np.asarray(states)[-1, surge_index])
+    return {"command": float(actions[-k:, 0].mean()), "water_surge": surge}
+
+
 def _study(out: Path):
     """The study that wrote ``out``, resolved as it was run (with its variants' policies)."""
     from studies import sweep
@@ -109,7 +131,7 @@ def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers
     hits = hits[hits["run_hash"].isin(runs)]
     tasks = [(runs[h].to_dict(), int(s), int(k), True)
              for h, s, k in zip(hits["run_hash"], hits["seed"], hits["repeat"], strict=True)]
-    env_facts: dict[str, tuple[float, float]] = {}
+    env_facts: dict[str, tuple[float, float, int | None]] = {}
     records = []
     for rec, traj in execute(tasks, "local", workers):
         env_id = rec["env"]
@@ -119,20 +141,30 @@ def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers
         if env_id not in env_facts:
             env = gym.make(env_id)
             base = env.unwrapped
-            env_facts[env_id] = (float(base.model.dt), float(base.config.sensor.fov))
+            names = tuple(base.model.state_names)
+            env_facts[env_id] = (float(base.model.dt), float(base.config.sensor.fov),
+                                 names.index("u") if "u" in names else None)
             env.close()
-        dt, fov = env_facts[env_id]
+        dt, fov, surge_index = env_facts[env_id]
         a = anatomy(traj["states"], traj["obstacles"], traj["bounds"],
                     float(traj["robot_radius"]), dt, fov)
+        a |= drive(traj["states"], traj["actions"], dt, surge_index)
         records.append({k: rec[k] for k in (*BY, "seed", "repeat", "steps", "outcome")} | a)
     df = pd.DataFrame(records, columns=[*BY, "seed", "repeat", "steps", "outcome", "speed",
                                         "contact_bearing", "outside_fov", "contact",
-                                        "contact_gap"])
+                                        "contact_gap", "command", "water_surge"])
     changed = int((df["outcome"] != "collision").sum())
     if changed:
         log(f"warning: {changed} replayed episodes did not end in a collision this time "
             f"(non-deterministic controller?); they are kept with their new outcome")
     return df
+
+
+def _share(flags: pd.Series, surge: pd.Series) -> float:
+    """Mean of ``flags`` (NaN when the robot has no water speed or ``flags`` is empty)."""
+    if surge.isna().all() or len(flags) == 0:
+        return math.nan
+    return float(flags.mean())
 
 
 def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
@@ -146,6 +178,10 @@ def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
         "outside_fov": g["outside_fov"].mean(),
         "backwards_and_outside_fov": g.apply(
             lambda d: float(((d["speed"] < 0) & d["outside_fov"]).mean()), include_groups=False),
+        "backwards_through_water": g.apply(
+            lambda d: _share(d["water_surge"][d["speed"] < 0] < 0, d["water_surge"]),
+            include_groups=False),
+        "median_command": g["command"].median(),
         "median_speed": g["speed"].median(),
         "median_step": g["steps"].median(),
     })
@@ -168,8 +204,10 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
         episodes = episodes[episodes["method"].isin(methods)]
     summary = summarize_anatomy(df, episodes)
     shown = summary.copy()
-    for c in ("backwards", "outside_fov", "backwards_and_outside_fov"):
-        shown[c] = (100 * shown[c]).map(lambda v: f"{v:.0f}%")
+    for c in ("backwards", "outside_fov", "backwards_and_outside_fov",
+              "backwards_through_water"):
+        shown[c] = (100 * shown[c]).map(lambda v: "n/a" if math.isnan(v) else f"{v:.0f}%")
+    shown["median_command"] = shown["median_command"].map(lambda v: f"{v:+.2f}")
     shown["median_speed"] = shown["median_speed"].map(lambda v: f"{v:+.2f} m/s")
     shown["median_step"] = shown["median_step"].map(lambda v: f"{v:.0f}")
     text = to_markdown(shown)

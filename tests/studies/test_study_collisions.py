@@ -38,6 +38,18 @@ def test_anatomy_of_a_robot_driving_into_a_wall_on_its_left():
         collisions.anatomy(states[:1], np.zeros((0, 3)), BOUNDS, 0.2, 0.1, math.pi)
 
 
+def test_drive_reads_the_command_and_the_water_speed_at_contact():
+    # AUV rows x, y, psi, u, v, r: reversing through the water at 0.3 m/s
+    states = np.array([[0.0, 0.0, 0.0, -0.2, 0.0, 0.0], [0.0, 0.0, 0.0, -0.3, 0.0, 0.0]])
+    actions = np.array([[0.5, 0.0]] * 5 + [[-0.5, 0.1]] * 10)  # 15 steps of 0.1 s
+    d = collisions.drive(states, actions, dt=0.1, surge_index=3)
+    assert d["command"] == pytest.approx(-0.5)  # the last second only
+    assert d["water_surge"] == pytest.approx(-0.3)
+    assert math.isnan(collisions.drive(states[:, :3], actions, 0.1, None)["water_surge"])
+    with pytest.raises(ValueError, match="actions must be"):
+        collisions.drive(states, np.zeros((0, 2)), 0.1, 3)
+
+
 def test_collisions_replays_every_collision_of_a_study(tmp_path):
     out = tmp_path / "cmp"
     compare.main(["--episodes", "6", "--methods", "nominal", "--envs", "safenav/Nav2D-v0",
@@ -51,6 +63,8 @@ def test_collisions_replays_every_collision_of_a_study(tmp_path):
     assert sorted(df.seed) == sorted(episodes.seed[episodes.outcome == "collision"])
     assert (df.contact_gap <= 1e-9).all()  # touching (or inside) what it hit
     assert not df.outside_fov.any()  # Nav2D's range finder sees all round
+    assert df.command.between(-1.0, 1.0).all() and df.water_surge.isna().all()  # unicycle
+    assert summary.backwards_through_water.isna().all()
     assert int(summary.collisions.iloc[0]) == n_hit and int(summary.episodes.iloc[0]) == 6
     assert (out / "collisions.md").read_text().startswith("| env |")
     with pytest.raises(ValueError, match=r"methods \['cac'\] are not in"):
