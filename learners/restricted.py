@@ -317,10 +317,12 @@ class _Reduced:
     hands it to cvxpy's own Clarabel interface and unpacks the result through cvxpy's
     inverse chain. Clarabel gets the input ``problem.solve`` would build, bit for bit
     (tested). If the compiled objective is not such a selection (another cvxpy version),
-    every solve goes through ``problem.solve``.
+    every solve goes through ``problem.solve``; ``compiled=False`` makes every solve do so
+    (the reference in the tests and in ``studies.bench_restricted``).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, compiled: bool = True) -> None:
+        self.compiled = bool(compiled)
         self.z = cp.Variable(2, name="z")
         self.a = cp.Parameter(2, name="a")
         self.b = cp.Parameter(2, name="b")
@@ -361,12 +363,15 @@ class _Reduced:
         return d0, chain, inverse, (q0, np.array(rows), np.array(index), np.array(sign))
 
     def _solve_once(self, a, b, c, settings: dict) -> None:
-        key = (np.asarray(a, dtype=np.float64).tobytes(), float(c), tuple(sorted(settings.items())))
-        if key not in self._compiled:
-            if len(self._compiled) >= 8:  # a new delta: keep the cache small
-                self._compiled.clear()
-            self._compiled[key] = self._compile(a, c, settings)
-        compiled = self._compiled[key]
+        compiled = None
+        if self.compiled:
+            key = (np.asarray(a, dtype=np.float64).tobytes(), float(c),
+                   tuple(sorted(settings.items())))
+            if key not in self._compiled:
+                if len(self._compiled) >= 8:  # a new delta: keep the cache small
+                    self._compiled.clear()
+                self._compiled[key] = self._compile(a, c, settings)
+            compiled = self._compiled[key]
         self.a.value, self.b.value, self.c.value = a, b, c
         if compiled is None:
             self.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)

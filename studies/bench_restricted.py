@@ -4,7 +4,9 @@
 
 Side by side, in one run, on the same random gradient pairs (half of them with the
 constraint binding): the reduced exact solve (cvxpy + Clarabel on the 2-variable problem in
-span{g1, g2}, built once with DPP parameters: ``learners.restricted_direction``), cvxpy on
+span{g1, g2}, compiled once with DPP parameters: ``learners.restricted_direction``), the
+same with ``problem.solve`` re-applying the parameters at every solve (and the count of
+directions equal to the reduced solve's bit for bit), cvxpy on
 the full parameter vector (a fresh problem per solve, as DPP compilation at this size takes
 seconds to minutes), and the closed form. Prints median times, ratios and the maximum
 deviation from the closed form, relative to ||g2||. The full-vector problem is only run up
@@ -23,6 +25,7 @@ import cvxpy as cp
 import numpy as np
 import torch
 
+import learners.restricted as restricted_module
 from learners.networks import Actor, n_params
 from learners.restricted import (
     CLARABEL_SETTINGS,
@@ -96,6 +99,20 @@ def timed(fns, data) -> tuple[list[tuple[float, float]], list[list[np.ndarray]]]
     ], outs
 
 
+def with_problem_solve(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
+    """``restricted_direction`` with every solve through cvxpy's ``problem.solve`` (no
+    compiled-data reuse): the reference for the reduced solve's bit-for-bit equality."""
+    saved = restricted_module._REDUCED
+    restricted_module._REDUCED = PLAIN
+    try:
+        return restricted_direction(g1, g2).e
+    finally:
+        restricted_module._REDUCED = saved
+
+
+PLAIN = restricted_module._Reduced(compiled=False)
+
+
 def _dev(es, refs, data) -> float:
     pairs_ = zip(es, refs, data, strict=True)
     return max(np.linalg.norm(x - y) / np.linalg.norm(b) for x, y, (_, b) in pairs_)
@@ -109,6 +126,7 @@ def main(argv: list[str] | None = None) -> None:
     n_actor = actor_size(args.env)
     rng = np.random.default_rng(0)
     restricted_direction(np.ones(3), -np.ones(3) + np.eye(3)[0])  # build + compile once
+    with_problem_solve(np.ones(3), -np.ones(3) + np.eye(3)[0])
     sizes = [1_000, 10_000, n_actor, 100_000]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
@@ -118,16 +136,19 @@ def main(argv: list[str] | None = None) -> None:
     print("times: median wall / median CPU in ms; ratios from CPU time")
     hdr = (
         f"{'n':>7} {'reduced':>13} {'closed form':>13} {'full vector':>15} "
-        f"{'red/closed':>10} {'full/red':>9} {'dev red':>8} {'dev full':>8}"
+        f"{'red/closed':>10} {'full/red':>9} {'dev red':>8} {'dev full':>8} "
+        f"{'problem.solve':>13} {'red/solve':>9} {'same bits':>9}"
     )
     print(hdr)
     print("-" * len(hdr))
     fmt = lambda t: f"{t[0] * 1e3:6.2f}/{t[1] * 1e3:6.2f}"  # noqa: E731
     for n in sizes:
         data = pairs(n, args.repeats, rng)
-        (t_red, t_cf), (e_red, e_cf) = timed(
-            [lambda a, b: restricted_direction(a, b).e, restricted_direction_closed_form], data
+        (t_red, t_cf, t_ps), (e_red, e_cf, e_ps) = timed(
+            [lambda a, b: restricted_direction(a, b).e, restricted_direction_closed_form,
+             with_problem_solve], data
         )
+        same = sum(x.tobytes() == y.tobytes() for x, y in zip(e_red, e_ps, strict=True))
         dev_red = _dev(e_red, e_cf, data)
         if n <= FULL_MAX_N:
             k = 20 if n <= 1_000 else 6
@@ -140,7 +161,8 @@ def main(argv: list[str] | None = None) -> None:
         tag = "  <- actor" if n == n_actor else ""
         print(
             f"{n:7d} {fmt(t_red):>13} {fmt(t_cf):>13} {full} {t_red[1] / t_cf[1]:10.1f} "
-            f"{full_ratio} {dev_red:8.0e} {dev_full}{tag}"
+            f"{full_ratio} {dev_red:8.0e} {dev_full} {fmt(t_ps):>13} "
+            f"{t_red[1] / t_ps[1]:9.2f} {same:4d}/{len(data):<4d}{tag}"
         )
     print(
         f"\nfull vector: cvxpy + Clarabel on all n variables, a fresh problem per solve; not "
@@ -152,6 +174,11 @@ def main(argv: list[str] | None = None) -> None:
             f"full vector: {FULL_FAILURES['tight']} solve(s) failed at the tight tolerances "
             "and were re-solved at Clarabel's defaults (hence its larger deviation)."
         )
+    print(
+        "problem.solve: the reduced solve with cvxpy re-applying every parameter per solve "
+        "(no compiled-data reuse);\nsame bits: pairs whose direction is bit for bit the "
+        "reduced solve's."
+    )
     print(
         "dev: max ||e - e_closed|| / ||g2|| over the pairs; medians over "
         f"{args.repeats} pairs (full vector: 20 / 6);\ntarget: reduced <= 2 ms median at the "

@@ -261,6 +261,7 @@ def _solve_with_cvxpy(red, a, b, c, opts):
 
     import cvxpy as cp
 
+    assert not red.compiled
     red.a.value, red.b.value, red.c.value = a, b, c
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
@@ -275,7 +276,7 @@ def test_compiled_solve_is_cvxpys_solve_bit_for_bit(delta):
     the same z to the last bit and the same status, at both tolerance settings, for
     general and nearly (anti)parallel objectives."""
     rng = np.random.default_rng(7)
-    fast, ref = restricted_module._Reduced(), restricted_module._Reduced()
+    fast, ref = restricted_module._Reduced(), restricted_module._Reduced(compiled=False)
     a = np.array([1.0, 0.0])
     angles = [*rng.uniform(-np.pi, np.pi, 40),
               *(np.array([0.0, np.pi, np.pi / 2, -np.pi / 2]) + 1e-9)]
@@ -293,7 +294,7 @@ def test_compiled_solve_falls_back_to_problem_solve(monkeypatch):
     every solve goes through problem.solve, with the same results."""
     red = restricted_module._Reduced()
     monkeypatch.setattr(red, "_compile", lambda a, c, settings: None)
-    ref = restricted_module._Reduced()
+    ref = restricted_module._Reduced(compiled=False)
     a, b = np.array([1.0, 0.0]), np.array([-0.6, 0.8])
     red._solve_once(a, b, 0.0, {})
     assert set(red._compiled.values()) == {None}
