@@ -120,6 +120,9 @@ results: $(STAMP)
 	for s in 10 11 12 13 15 16 17 18; do $(VPY) -m learners.averaging "results/auv_small/policies/AUV2D-v0/seed $$s/cac" --committee || exit 1; done
 	$(VPY) -m studies.ablations --config studies/configs/auv_committee.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_methods.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_rerun.toml --train-missing --workers 1
+	$(VPY) -m studies.ablations --config studies/configs/auv_long_s2.toml --train-missing --workers 1
+	$(VPY) -m studies.collisions results/auv_long_s2
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
