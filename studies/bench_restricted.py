@@ -99,6 +99,10 @@ def timed(fns, data) -> tuple[list[tuple[float, float]], list[list[np.ndarray]]]
     ], outs
 
 
+PLAIN = restricted_module._Reduced(compiled=False)
+"""The reduced problem solved through ``problem.solve`` at every call."""
+
+
 def with_problem_solve(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
     """``restricted_direction`` with every solve through cvxpy's ``problem.solve`` (no
     compiled-data reuse): the reference for the reduced solve's bit-for-bit equality."""
@@ -108,9 +112,6 @@ def with_problem_solve(g1: np.ndarray, g2: np.ndarray) -> np.ndarray:
         return restricted_direction(g1, g2).e
     finally:
         restricted_module._REDUCED = saved
-
-
-PLAIN = restricted_module._Reduced(compiled=False)
 
 
 def _dev(es, refs, data) -> float:

@@ -160,11 +160,13 @@ def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers
     return df
 
 
-def _share(flags: pd.Series, surge: pd.Series) -> float:
-    """Mean of ``flags`` (NaN when the robot has no water speed or ``flags`` is empty)."""
-    if surge.isna().all() or len(flags) == 0:
+def _backwards_through_water(d: pd.DataFrame) -> float:
+    """Share of the contacts moving backwards over the ground that also moved backwards
+    through the water (NaN for a robot without a water speed, or with no such contact)."""
+    back = d.loc[d["speed"] < 0, "water_surge"]
+    if d["water_surge"].isna().all() or back.empty:
         return math.nan
-    return float(flags.mean())
+    return float((back < 0).mean())
 
 
 def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
@@ -178,9 +180,7 @@ def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
         "outside_fov": g["outside_fov"].mean(),
         "backwards_and_outside_fov": g.apply(
             lambda d: float(((d["speed"] < 0) & d["outside_fov"]).mean()), include_groups=False),
-        "backwards_through_water": g.apply(
-            lambda d: _share(d["water_surge"][d["speed"] < 0] < 0, d["water_surge"]),
-            include_groups=False),
+        "backwards_through_water": g.apply(_backwards_through_water, include_groups=False),
         "median_command": g["command"].median(),
         "median_speed": g["speed"].median(),
         "median_step": g["steps"].median(),
