@@ -111,6 +111,14 @@ class TrainConfig:
     unrestricted task step) instead of Eq. (3). None (the default) is the paper's Eq. (3)."""
     cert_ema_updates: int = 500
     """Time constant, in updates, of the running mean ``c_pi`` of ``cert_tolerance``."""
+    cert_tail: float | None = None
+    """Guard statistic: None (batch mean) or q in (0, 1) (mean of the lowest share q).
+
+    ``c_pi`` tracks, by default, the batch mean of ``min Q1(s, pi(s))``; with a fraction
+    ``q`` it tracks the mean of the batch's lowest ``ceil(q * batch_size)`` values (the
+    lower-tail CVaR_q), which weighs the states nearest an unsafe end, where a collision
+    starts, more than the mean over the whole replay does. The guard (``cert_tolerance``)
+    and the logged ``cert_policy`` then use that statistic."""
     stage2_step: str = "rmsprop"
     """Stage-2 actor step: 'rmsprop' (Eq. (3) in a diagonal RMSprop metric) or 'sgd'."""
     stage2_lr: float = 3e-4
@@ -231,6 +239,11 @@ class TrainConfig:
                 0.0 <= self.cert_tolerance < 1.0 and self.method == "cac"):
             fail("cert_tolerance", "must be None or in [0, 1), and applies to method 'cac' "
                  "(the certificate lies in (0, 1])")
+        if self.cert_tail is not None and not (
+                isinstance(self.cert_tail, int | float) and not isinstance(self.cert_tail, bool)
+                and 0.0 < self.cert_tail < 1.0 and self.cert_tolerance is not None):
+            fail("cert_tail", "must be None or a fraction in (0, 1), and needs cert_tolerance "
+                 "(it changes the statistic the certificate guard watches)")
         if isinstance(self.cert_ema_updates, bool) or not (
                 isinstance(self.cert_ema_updates, int) and self.cert_ema_updates >= 1):
             fail("cert_ema_updates", "must be an integer >= 1")

@@ -400,7 +400,7 @@ class Trainer:
         self.actor_opt.step()
         extra = {}
         if self.phase == "stage1":
-            extra["cert_policy"] = self._track_certificate(qmin.detach().mean().item())
+            extra["cert_policy"] = self._track_certificate(qmin.detach())
         return {
             **extra,
             "actor_loss": loss.item(),
@@ -409,8 +409,15 @@ class Trainer:
             "alpha": self.alpha,
         }
 
-    def _track_certificate(self, j1: float) -> float:
-        """Fold ``(1 - gamma) j1`` into the running mean ``cert_ema`` and return it."""
+    def _track_certificate(self, v1: torch.Tensor) -> float:
+        """Fold ``(1 - gamma)`` times the batch statistic (``cert_tail``) of the per-state
+        values ``v1 = min Q1(s, pi(s))`` into the running mean ``cert_ema``; return it."""
+        tail = self.cfg.cert_tail
+        if tail is None:
+            j1 = v1.mean().item()
+        else:
+            k = max(1, math.ceil(tail * v1.numel()))
+            j1 = torch.topk(v1, k, largest=False, sorted=False).values.mean().item()
         c = (1.0 - self.cfg.gamma) * j1
         k = 1.0 / self.cfg.cert_ema_updates
         self.cert_ema = c if math.isnan(self.cert_ema) else (1.0 - k) * self.cert_ema + k * c
@@ -420,7 +427,8 @@ class Trainer:
         """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring)."""
         cfg = self.cfg
         a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
-        j1 = self.q1(t["obs"], a).min(0).values.to(torch.float64).mean()
+        v1 = self.q1(t["obs"], a).min(0).values.to(torch.float64)
+        j1 = v1.mean()
         j2 = (self.q2(t["obs"], a).min(0).values.to(torch.float64) - self.alpha * logp).mean()
         g1 = flat_grad(j1, self.actor_params, retain_graph=True).numpy()
         g2 = flat_grad(j2, self.actor_params, retain_graph=False).numpy()
@@ -435,7 +443,7 @@ class Trainer:
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
         if math.isnan(self.cert_ref):  # the first Stage-2 step: Stage 1's final value
             self.cert_ref = self.cert_ema
-        cert_policy = self._track_certificate(j1.item())
+        cert_policy = self._track_certificate(v1.detach())
         recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
                     and cert_policy < self.cert_ref - cfg.cert_tolerance)
         if recovery:  # ascend J1 alone, as long as an unrestricted task step

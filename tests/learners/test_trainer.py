@@ -431,3 +431,57 @@ def test_stage2_step_size_anneals_linearly_to_its_final_value():
         TrainConfig(env_id=ENV, method="goal_only", stage2_lr_final=0.0)
     with pytest.raises(ValueError, match="stage2_lr_final"):
         TrainConfig(env_id=ENV, method="cac", stage2_lr=1e-4, stage2_lr_final=1e-3)
+
+
+def test_certificate_tail_tracks_the_lowest_values_of_the_batch():
+    """cert_tail = q: c_pi folds in (1 - gamma) times the mean of the lowest ceil(q n)
+    per-state values, not the batch mean; None keeps the mean."""
+    v = torch.tensor([0.9, 0.1, 0.5, 0.3, 0.7, 0.2, 0.8, 0.6, 0.4, 1.0], dtype=torch.float64)
+    g = 0.99
+    tail = _trainer(cert_tolerance=0.05, cert_tail=0.25, gamma=g)  # ceil(2.5) = 3 values
+    assert tail._track_certificate(v) == pytest.approx((1 - g) * (0.1 + 0.2 + 0.3) / 3)
+    mean = _trainer(cert_tolerance=0.05, gamma=g)
+    assert mean._track_certificate(v) == pytest.approx((1 - g) * v.mean().item())
+    tiny = _trainer(cert_tolerance=0.05, cert_tail=0.01, gamma=g)  # at least one value
+    assert tiny._track_certificate(v) == pytest.approx((1 - g) * 0.1)
+
+
+def test_certificate_tail_guard_sees_a_drop_the_mean_hides():
+    """The lowest tenth of the batch falls by 0.2 in certificate units, the batch mean by
+    0.02: the tail guard (tolerance 0.05) switches to recovery, the mean guard does not."""
+
+    class Dropped(torch.nn.Module):  # the real critic, its lowest-valued states lowered
+        def __init__(self, q, drop):
+            super().__init__()
+            self.q, self.drop = q, drop
+
+        def forward(self, obs, a):
+            return self.q(obs, a) - self.drop
+
+    t, rows = None, {}
+    for name, kw in {"mean": {}, "tail": {"cert_tail": 0.1}}.items():
+        tr = _trainer(cert_tolerance=0.05, cert_ema_updates=1, **kw)
+        tr.phase_index = 1
+        t = _batch(tr, 64) if t is None else t
+        state = tr.gen.get_state()  # the step below draws the same actions
+        a, _ = tr.actor.sample(t["obs"], tr._noise(64))
+        v = tr.q1(t["obs"], a).min(0).values.to(torch.float64).detach()
+        tr.cert_ref = tr._track_certificate(v)  # the statistic before the drop
+        drop = torch.zeros(64)
+        drop[torch.topk(v, math.ceil(0.1 * 64), largest=False).indices] = 0.2 / (1 - tr.cfg.gamma)
+        tr.q1 = Dropped(tr.q1, drop)
+        tr.gen.set_state(state)
+        rows[name] = tr._stage2_actor(t)
+        assert rows[name]["cert_policy"] < tr.cert_ref  # both statistics saw a drop
+    assert rows["tail"]["recovery"] == 1
+    assert rows["mean"]["recovery"] == 0
+
+
+def test_certificate_tail_is_validated():
+    with pytest.raises(ValueError, match="cert_tail"):
+        TrainConfig(env_id=ENV, method="cac", cert_tail=0.1)  # no guard
+    for bad in (0.0, 1.0, -0.1, True):
+        with pytest.raises(ValueError, match="cert_tail"):
+            TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, cert_tail=bad)
+    ok = TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, cert_tail=0.1)
+    assert ok.cert_tail == 0.1
