@@ -123,6 +123,8 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_rerun.toml --train-missing --workers 1
 	$(VPY) -m studies.ablations --config studies/configs/auv_long_s2.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_long_s2
+	$(VPY) -m studies.ablations --config studies/configs/auv_tail_guard.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_tail_guard
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
