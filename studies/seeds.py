@@ -20,12 +20,18 @@ one recipe), and pooled over the directories when there are several:
   (resample the runs, then each chosen run's episodes), so both the spread between training
   runs and each run's evaluation noise widen it; with a handful of runs it is a rough
   interval, and it is reported with the run count;
-- the worst run (lowest success, highest collision).
+- the worst run (lowest success, highest collision);
+- with several directories, each against the first (the reference recipe): the difference
+  of the mean success and collision over runs, with a percentile interval from independent
+  two-level bootstraps of the two recipes, and for each target count a two-sided Fisher
+  exact test of ``k / n`` against the reference's (few runs give wide intervals and large
+  p-values: they say how much the runs can tell, not that the recipes are equal).
 
 Every run of a group must have been evaluated on the same scenes (the same ``seed`` column
 values); otherwise their rates are not comparable and the command stops, naming the runs.
 Runs are labelled ``<study directory name>/<variant>``. ``--out`` writes ``seeds.csv`` (one
-row per run), ``summary.csv`` (one per group) and ``seeds.md`` (both tables) there.
+row per run), ``summary.csv`` (one per group), ``compare.csv`` (one per recipe after the
+first, with several directories) and ``seeds.md`` (the tables) there.
 """
 
 from __future__ import annotations
@@ -38,12 +44,14 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.stats import fisher_exact
 
 from safenav.metrics import wilson_interval
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import fmt_rate, rate_cell
 
-__all__ = ["SeedsError", "load_runs", "run_table", "summarize_runs", "two_level_bootstrap"]
+__all__ = ["SeedsError", "compare_studies", "load_runs", "run_table", "summarize_runs",
+           "two_level_bootstrap"]
 
 DEFAULT_VARIANT = r"^seed \d+$"
 OUTCOMES = ("success", "collision", "timeout")
@@ -131,6 +139,13 @@ def two_level_bootstrap(counts: np.ndarray, rng: np.random.Generator, n_boot: in
     replacement (a multinomial of its episode count and observed rates, drawn afresh for
     every draw, so a run drawn twice is resampled twice), and averages the rates. Returns
     ``(lo, hi)``, one entry per outcome."""
+    boots = _bootstrap_means(counts, rng, n_boot)
+    lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2], axis=0)
+    return lo, hi
+
+
+def _bootstrap_means(counts, rng: np.random.Generator, n_boot: int) -> np.ndarray:
+    """``(n_boot, outcomes)`` replicates of the mean rates of :func:`two_level_bootstrap`."""
     counts = np.asarray(counts, dtype=np.int64)
     if counts.ndim != 2 or len(counts) == 0:
         raise SeedsError("need counts of shape (runs, outcomes) with at least one run")
@@ -145,9 +160,7 @@ def two_level_bootstrap(counts: np.ndarray, rng: np.random.Generator, n_boot: in
         at = idx == j
         draws = rng.multinomial(n[j], p[j], size=int(at.sum()))
         rates[at] = draws / n[j]
-    boots = rates.mean(axis=1)
-    lo, hi = np.quantile(boots, [(1 - level) / 2, (1 + level) / 2], axis=0)
-    return lo, hi
+    return rates.mean(axis=1)
 
 
 def summarize_runs(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> pd.DataFrame:
@@ -162,9 +175,7 @@ def summarize_runs(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> p
         if len(studies) > 1:
             groups.append(("all", t_all))
         for study, t in groups:
-            # Each run's outcome counts, exact from its rates (k / n) and episode count.
-            counts = np.rint(t[list(OUTCOMES)].to_numpy() * t[["episodes"]].to_numpy())
-            lo, hi = two_level_bootstrap(counts.astype(np.int64), rng, n_boot)
+            lo, hi = two_level_bootstrap(_counts(t), rng, n_boot)
             row = {"env": env, "method": method, "study": study, "runs": len(t)}
             for i, name in enumerate(OUTCOMES):
                 row.update({f"mean_{name}": float(t[name].mean()),
@@ -180,12 +191,49 @@ def summarize_runs(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> p
     return pd.DataFrame(out)
 
 
+def _counts(t: pd.DataFrame) -> np.ndarray:
+    """Each run's outcome counts, exact from its rates (k / n) and episode count."""
+    return np.rint(t[list(OUTCOMES)].to_numpy() * t[["episodes"]].to_numpy()).astype(np.int64)
+
+
+def compare_studies(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> pd.DataFrame:
+    """Each study of :func:`run_table`'s rows against the first, per (env, method): the
+    difference of the mean rates over runs (``study - reference``) with a percentile
+    interval of the difference of independent two-level bootstraps, and a two-sided Fisher
+    exact test of each target count. Empty with a single study."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for (env, method), t_all in table.groupby(["env", "method"], sort=False):
+        studies = list(dict.fromkeys(t_all["study"]))
+        ref_name, ref = studies[0], t_all[t_all["study"] == studies[0]]
+        ref_mean = ref[list(OUTCOMES)].mean().to_numpy()
+        for study in studies[1:]:
+            t = t_all[t_all["study"] == study]
+            diff = (_bootstrap_means(_counts(t), rng, n_boot)
+                    - _bootstrap_means(_counts(ref), rng, n_boot))
+            lo, hi = np.quantile(diff, [0.025, 0.975], axis=0)
+            mean = t[list(OUTCOMES)].mean().to_numpy() - ref_mean
+            row = {"env": env, "method": method, "study": study, "reference": ref_name,
+                   "runs": len(t), "reference_runs": len(ref)}
+            for i, name in enumerate(OUTCOMES):
+                row.update({f"diff_{name}": float(mean[i]), f"diff_{name}_lo": float(lo[i]),
+                            f"diff_{name}_hi": float(hi[i])})
+            for key in ("meets_success", "meets_collision", "meets_both"):
+                if key in t:
+                    k, kr = int(t[key].sum()), int(ref[key].sum())
+                    _, p = fisher_exact([[k, len(t) - k], [kr, len(ref) - kr]])
+                    row.update({key: k, f"{key}_reference": kr, f"{key}_p": float(p)})
+            out.append(row)
+    return pd.DataFrame(out)
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:.1f}"
 
 
-def to_markdown(table: pd.DataFrame, summary: pd.DataFrame) -> str:
-    """The run table and the summary as two markdown tables."""
+def to_markdown(table: pd.DataFrame, summary: pd.DataFrame,
+                compare: pd.DataFrame | None = None) -> str:
+    """The run table, the summary and (if any rows) the comparison as markdown tables."""
     lines = ["| env | method | run | episodes | success % | collision % | meets |",
              "|---|---|---|---|---|---|---|"]
     for _, r in table.iterrows():
@@ -209,6 +257,20 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame) -> str:
                          for o in ("success", "collision"))
             + f" | {_pct(r['worst_success'])} | "
             f"{_pct(r['worst_collision'])} | " + " | ".join(cells) + " |")
+    if compare is not None and len(compare):
+        lines += ["", "| env | method | study | vs | runs | success diff (points) "
+                  "| collision diff (points) | meet collision (p) | meet both (p) |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+        for _, r in compare.iterrows():
+            diffs = " | ".join(
+                f"{100 * r[f'diff_{o}']:+.1f} [{100 * r[f'diff_{o}_lo']:+.1f}, "
+                f"{100 * r[f'diff_{o}_hi']:+.1f}]" for o in ("success", "collision"))
+            cells = [f"{r[k]} / {r['runs']} vs {r[k + '_reference']} / {r['reference_runs']} "
+                     f"(p = {r[k + '_p']:.2f})" if k in r else "-"
+                     for k in ("meets_collision", "meets_both")]
+            lines.append(f"| {r['env']} | {r['method']} | {r['study']} | {r['reference']} | "
+                         f"{r['runs']} vs {r['reference_runs']} | {diffs} | "
+                         + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -245,16 +307,20 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
         sys.exit(f"studies.seeds: {e}")
     table = run_table(runs, targets)
     summary = summarize_runs(table, args.boot, args.seed)
-    text = to_markdown(table, summary)
+    compare = compare_studies(table, args.boot, args.seed)
+    text = to_markdown(table, summary, compare)
     print(text, end="")
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        for name, df in (("seeds.csv", table), ("summary.csv", summary)):
+        files = [("seeds.csv", table), ("summary.csv", summary)]
+        if len(compare):
+            files.append(("compare.csv", compare))
+        for name, df in files:
             with atomic_write(out / name) as f:
                 df.to_csv(f, index=False)
         atomic_write_text(out / "seeds.md", text)
-        print(f"wrote {out}/seeds.csv, summary.csv, seeds.md")
+        print(f"wrote {out}/" + ", ".join(name for name, _ in files) + ", seeds.md")
     return table, summary
 
 

@@ -9,6 +9,7 @@ import pytest
 from studies.seeds import (
     SeedsError,
     Targets,
+    compare_studies,
     load_runs,
     main,
     run_table,
@@ -119,3 +120,43 @@ def test_bad_targets_are_refused(tmp_path, capsys, flag, value, match):
     with pytest.raises(SystemExit):
         main([str(a), flag, value])
     assert re.search(match, capsys.readouterr().err)
+
+
+def test_compare_studies_against_the_first(tmp_path):
+    """Five failing reference runs against five that meet both targets: the difference of
+    the means has an interval away from 0, and Fisher's exact test gives 2/252."""
+    a = _study(tmp_path / "a", {f"seed {i}": (60 + i, 30 - i, 10) for i in range(5)})
+    b = _study(tmp_path / "b", {f"seed {i}": (95, 2 + i % 2, 3 - i % 2) for i in range(5)})
+    table = run_table(load_runs([a, b]), Targets(success=0.9, collision=0.05))
+    cmp = compare_studies(table, n_boot=500)
+    assert len(cmp) == 1
+    r = cmp.iloc[0]
+    assert (r["study"], r["reference"], r["runs"], r["reference_runs"]) == ("b", "a", 5, 5)
+    ref = table[table["study"] == "a"]
+    other = table[table["study"] == "b"]
+    assert r["diff_collision"] == pytest.approx(other["collision"].mean() - ref["collision"].mean())
+    assert r["diff_collision_hi"] < 0 < r["diff_success_lo"]
+    assert r["diff_collision_lo"] <= r["diff_collision"] <= r["diff_collision_hi"]
+    assert (r["meets_both"], r["meets_both_reference"]) == (5, 0)
+    assert r["meets_both_p"] == pytest.approx(2 / 252)
+    # Identical recipes: p = 1 and an interval around 0.
+    a2 = _study(tmp_path / "a2", {f"seed {i}": (60 + i, 30 - i, 10) for i in range(5)})
+    same = compare_studies(run_table(load_runs([a, a2]), Targets(0.9, 0.05)), n_boot=500)
+    assert same.iloc[0]["meets_both_p"] == 1.0
+    assert same.iloc[0]["diff_success_lo"] < 0 < same.iloc[0]["diff_success_hi"]
+    # One recipe: nothing to compare.
+    assert compare_studies(run_table(load_runs([a])), n_boot=100).empty
+
+
+def test_main_writes_the_comparison_with_two_studies(tmp_path, capsys):
+    a = _study(tmp_path / "a", {"seed 1": (80, 15, 5), "seed 2": (90, 4, 6)})
+    b = _study(tmp_path / "b", {"seed 3": (96, 2, 2)})
+    out = tmp_path / "out"
+    main([str(a), str(b), "--success-target", "0.9", "--collision-target", "0.05",
+          "--boot", "200", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert "| b | a | 1 vs 2 |" in text and "1 / 1 vs 1 / 2 (p = 1.00)" in text
+    cmp = pd.read_csv(out / "compare.csv")
+    assert cmp["study"].tolist() == ["b"] and cmp["reference"].tolist() == ["a"]
+    main([str(a), "--boot", "200", "--out", str(tmp_path / "one")])
+    assert not (tmp_path / "one" / "compare.csv").exists()
