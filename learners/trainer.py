@@ -416,8 +416,8 @@ class Trainer:
         if tail is None:
             j1 = v1.mean().item()
         else:
-            k = max(1, math.ceil(tail * v1.numel()))
-            j1 = torch.topk(v1, k, largest=False, sorted=False).values.mean().item()
+            n_low = max(1, math.ceil(tail * v1.numel()))
+            j1 = torch.topk(v1, n_low, largest=False, sorted=False).values.mean().item()
         c = (1.0 - self.cfg.gamma) * j1
         k = 1.0 / self.cfg.cert_ema_updates
         self.cert_ema = c if math.isnan(self.cert_ema) else (1.0 - k) * self.cert_ema + k * c
