@@ -25,7 +25,10 @@ one recipe), and pooled over the directories when there are several:
   of the mean success and collision over runs, with a percentile interval from independent
   two-level bootstraps of the two recipes, and for each target count a two-sided Fisher
   exact test of ``k / n`` against the reference's (few runs give wide intervals and large
-  p-values: they say how much the runs can tell, not that the recipes are equal).
+  p-values: they say how much the runs can tell, not that the recipes are equal), and how
+  many runs per recipe a test at level 0.05 would need for 80% power if the observed
+  per-run rates were the true ones (:func:`studies.stats.runs_for_power`; ``_runs_80``
+  in ``compare.csv``, empty for equal counts): a planning figure for more seeds.
 
 Every run of a group must have been evaluated on the same scenes (the same ``seed`` column
 values); otherwise their rates are not comparable and the command stops, naming the runs.
@@ -37,6 +40,7 @@ first, with several directories) and ``seeds.md`` (the tables) there.
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 from dataclasses import dataclass
@@ -47,6 +51,7 @@ import pandas as pd
 from scipy.stats import fisher_exact
 
 from safenav.metrics import wilson_interval
+from studies.stats import runs_for_power
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import fmt_rate, rate_cell
 
@@ -222,9 +227,15 @@ def compare_studies(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> 
                 if key in t:
                     k, kr = int(t[key].sum()), int(ref[key].sum())
                     _, p = fisher_exact([[k, len(t) - k], [kr, len(ref) - kr]])
-                    row.update({key: k, f"{key}_reference": kr, f"{key}_p": float(p)})
+                    need = runs_for_power(k / len(t), kr / len(ref))
+                    row.update({key: k, f"{key}_reference": kr, f"{key}_p": float(p),
+                                f"{key}_runs_80": math.nan if need is None else need})
             out.append(row)
     return pd.DataFrame(out)
+
+
+def _runs_80(n: float) -> str:
+    return "equal counts" if math.isnan(n) else f"80% power at {int(n)} runs each"
 
 
 def _pct(x: float) -> str:
@@ -266,7 +277,7 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame,
                 f"{100 * r[f'diff_{o}']:+.1f} [{100 * r[f'diff_{o}_lo']:+.1f}, "
                 f"{100 * r[f'diff_{o}_hi']:+.1f}]" for o in ("success", "collision"))
             cells = [f"{r[k]} / {r['runs']} vs {r[k + '_reference']} / {r['reference_runs']} "
-                     f"(p = {r[k + '_p']:.2f})" if k in r else "-"
+                     f"(p = {r[k + '_p']:.2f}; {_runs_80(r[k + '_runs_80'])})" if k in r else "-"
                      for k in ("meets_collision", "meets_both")]
             lines.append(f"| {r['env']} | {r['method']} | {r['study']} | {r['reference']} | "
                          f"{r['runs']} vs {r['reference_runs']} | {diffs} | "

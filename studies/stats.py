@@ -6,17 +6,21 @@
   ties counting one half (the Mann-Whitney U statistic divided by ``n_pos * n_neg``);
 - :func:`bootstrap_corr` — percentile interval of a correlation, resampling pairs;
 - :func:`reliability_bins` — equal-width bins of a score with the mean outcome per bin,
-  and :func:`expected_calibration_error` from them.
+  and :func:`expected_calibration_error` from them;
+- :func:`runs_for_power` — how many runs per group a two-sided comparison of two rates
+  needs for a given power (Fleiss, Tytun and Ury 1980), for planning training seeds.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
+from statistics import NormalDist
 
 import numpy as np
 
 __all__ = ["auroc", "bootstrap_corr", "expected_calibration_error", "pearson", "rankdata",
-           "reliability_bins", "spearman"]
+           "reliability_bins", "runs_for_power", "spearman"]
 
 
 def _pair(x, y) -> tuple[np.ndarray, np.ndarray]:
@@ -105,3 +109,31 @@ def expected_calibration_error(scores, outcomes, n_bins: int = 10) -> float:
     """Count-weighted mean |mean score - mean outcome| over the reliability bins."""
     b = reliability_bins(scores, outcomes, n_bins)
     return float((b["count"] * np.abs(b["mean_score"] - b["rate"])).sum() / b["count"].sum())
+
+
+def runs_for_power(p1: float, p2: float, alpha: float = 0.05, power: float = 0.8) -> int | None:
+    """Runs per group for a two-sided test of ``p1 = p2`` at level ``alpha`` to reject with
+    probability ``power`` when the true rates are ``p1`` and ``p2`` (equal group sizes).
+
+    The normal approximation with the continuity correction of Fleiss, Tytun and Ury
+    (1980), ``n' = n / 4 (1 + sqrt(1 + 4 / (n |p1 - p2|)))^2`` with
+    ``n = (z_{1-alpha/2} sqrt(2 pbar qbar) + z_power sqrt(p1 q1 + p2 q2))^2 / (p1 - p2)^2``:
+    the size for Yates' corrected chi-square test, close to what Fisher's exact test
+    needs. ``None`` when ``p1 == p2`` (no size suffices). Fed with observed rates, it
+    says how many runs would be needed if those rates were the truth: a planning figure,
+    not a test.
+    """
+    for name, x in (("p1", p1), ("p2", p2)):
+        if not 0.0 <= x <= 1.0:
+            raise ValueError(f"{name} = {x} is not a rate in [0, 1]")
+    if not 0.0 < alpha < 1.0 or not 0.0 < power < 1.0:
+        raise ValueError(f"alpha = {alpha} and power = {power} must lie in (0, 1)")
+    d = abs(p1 - p2)
+    if d == 0.0:
+        return None
+    z = NormalDist()
+    za, zb = z.inv_cdf(1.0 - alpha / 2.0), z.inv_cdf(power)
+    pbar = 0.5 * (p1 + p2)
+    n = (za * math.sqrt(2.0 * pbar * (1.0 - pbar))
+         + zb * math.sqrt(p1 * (1.0 - p1) + p2 * (1.0 - p2))) ** 2 / d**2
+    return math.ceil(n / 4.0 * (1.0 + math.sqrt(1.0 + 4.0 / (n * d))) ** 2)

@@ -16,6 +16,7 @@ from studies.seeds import (
     summarize_runs,
     two_level_bootstrap,
 )
+from studies.stats import runs_for_power
 
 
 def _study(path, runs: dict[str, tuple[int, int, int]], seeds=None, env="safenav/AUV2D-v0"):
@@ -139,10 +140,12 @@ def test_compare_studies_against_the_first(tmp_path):
     assert r["diff_collision_lo"] <= r["diff_collision"] <= r["diff_collision_hi"]
     assert (r["meets_both"], r["meets_both_reference"]) == (5, 0)
     assert r["meets_both_p"] == pytest.approx(2 / 252)
+    assert r["meets_both_runs_80"] == runs_for_power(1.0, 0.0) == 4
     # Identical recipes: p = 1 and an interval around 0.
     a2 = _study(tmp_path / "a2", {f"seed {i}": (60 + i, 30 - i, 10) for i in range(5)})
     same = compare_studies(run_table(load_runs([a, a2]), Targets(0.9, 0.05)), n_boot=500)
     assert same.iloc[0]["meets_both_p"] == 1.0
+    assert np.isnan(same.iloc[0]["meets_both_runs_80"])  # equal counts: no size suffices
     assert same.iloc[0]["diff_success_lo"] < 0 < same.iloc[0]["diff_success_hi"]
     # One recipe: nothing to compare.
     assert compare_studies(run_table(load_runs([a])), n_boot=100).empty
@@ -155,7 +158,8 @@ def test_main_writes_the_comparison_with_two_studies(tmp_path, capsys):
     main([str(a), str(b), "--success-target", "0.9", "--collision-target", "0.05",
           "--boot", "200", "--out", str(out)])
     text = capsys.readouterr().out
-    assert "| b | a | 1 vs 2 |" in text and "1 / 1 vs 1 / 2 (p = 1.00)" in text
+    assert "| b | a | 1 vs 2 |" in text
+    assert f"1 / 1 vs 1 / 2 (p = 1.00; 80% power at {runs_for_power(1.0, 0.5)} runs each)" in text
     cmp = pd.read_csv(out / "compare.csv")
     assert cmp["study"].tolist() == ["b"] and cmp["reference"].tolist() == ["a"]
     main([str(a), "--boot", "200", "--out", str(tmp_path / "one")])

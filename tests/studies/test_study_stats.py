@@ -14,8 +14,37 @@ from studies.stats import (
     pearson,
     rankdata,
     reliability_bins,
+    runs_for_power,
     spearman,
 )
+
+
+def _fisher_power(n: int, p1: float, p2: float, alpha: float = 0.05) -> float:
+    """Exact power of the two-sided Fisher test with n runs per group: the probability,
+    over both binomial counts, that it rejects at ``alpha``."""
+    b1 = scipy.stats.binom.pmf(np.arange(n + 1), n, p1)
+    b2 = scipy.stats.binom.pmf(np.arange(n + 1), n, p2)
+    return sum(b1[i] * b2[j] for i in range(n + 1) for j in range(n + 1)
+               if b1[i] * b2[j] > 1e-12
+               and scipy.stats.fisher_exact([[i, n - i], [j, n - j]])[1] < alpha)
+
+
+def test_runs_for_power_hand_case_and_fisher_power():
+    # Fleiss et al. (1980) by hand for 0.65 vs 0.85: n = 72.4 uncorrected, 82.1 corrected.
+    assert runs_for_power(0.65, 0.85) == runs_for_power(0.85, 0.65) == 83
+    assert runs_for_power(0.5, 0.5) is None
+    # The size it gives makes the exact Fisher test reach ~80% power; half of it does not.
+    n = runs_for_power(0.2, 0.6)
+    assert n == 28
+    assert 0.78 <= _fisher_power(n, 0.2, 0.6) <= 0.9
+    assert _fisher_power(n // 2, 0.2, 0.6) < 0.6
+    # Smaller differences and more power need more runs.
+    assert runs_for_power(0.5, 0.375) > runs_for_power(0.75, 0.375)
+    assert runs_for_power(0.2, 0.6, power=0.9) > n
+    with pytest.raises(ValueError, match="not a rate"):
+        runs_for_power(90, 0.5)
+    with pytest.raises(ValueError, match="must lie in"):
+        runs_for_power(0.5, 0.6, alpha=5)
 
 
 def test_auroc_hand_computed():
