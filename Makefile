@@ -121,8 +121,6 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_committee.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_methods.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_rerun.toml --train-missing --workers 1
-	test -f runs/solo_default_s13/policy.npz || $(VPY) -m learners.train --env safenav/AUV2D-v0 --method cac --seed 13 --steps 1600000 --num-envs 32 --tau 0.02 --stage1-fraction 0.25 --actor-hidden 128,128 --critic-hidden 128,128,128 --policy-snapshot-every 50000 --env-kwargs '{"velocity_obs":"both","approach_start":[0.2,2.0],"approach_prob":0.5,"start_speed":1.0}' --eval-env-kwargs '{"velocity_obs":"both"}' --cert-tolerance 0.05 --stage2-lr-final 0.0 --torch-threads 2 --out runs/solo_default_s13
-	$(VPY) -m studies.ablations --config studies/configs/auv_solo.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_long_s2.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_long_s2
 	$(VPY) -m studies.ablations --config studies/configs/auv_tail_guard.toml --train-missing --workers 2
