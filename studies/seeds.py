@@ -2,6 +2,7 @@
 
     python -m studies.seeds STUDY_DIR [STUDY_DIR ...] [--variant REGEX]
                             [--success-target 0.90] [--collision-target 0.05]
+                            [--min-train-success RATE]
                             [--out DIR] [--boot 10000] [--seed 0]
 
 A study's table gives one row per variant with 95% intervals over its evaluation
@@ -30,6 +31,14 @@ one recipe), and pooled over the directories when there are several:
   per-run rates were the true ones (:func:`studies.stats.runs_for_power`; ``_runs_80``
   in ``compare.csv``, empty for equal counts): a planning figure for more seeds.
 
+With ``--min-train-success RATE``, a selection rule that uses training data only: each
+run's training success over its last ``log_window`` training episodes (``success_rate`` in
+the ``summary.json`` that ``--train-missing`` writes beside the policy, the "train success"
+of ``learners.reproduce --summary``) is added to the run table (``train_success``,
+``accepted``), and the summary gains one row per study for its accepted runs alone
+(``study`` = ``"<study>, train success >= RATE"``): what the recipe delivers when runs that
+train poorly are retrained rather than shipped. The comparison stays on all runs.
+
 Every run of a group must have been evaluated on the same scenes (the same ``seed`` column
 values); otherwise their rates are not comparable and the command stops, naming the runs.
 Runs are labelled ``<study directory name>/<variant>``. ``--out`` writes ``seeds.csv`` (one
@@ -40,6 +49,7 @@ first, with several directories) and ``seeds.md`` (the tables) there.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import re
 import sys
@@ -53,10 +63,11 @@ from scipy.stats import fisher_exact
 from safenav.metrics import wilson_interval
 from studies.stats import runs_for_power
 from studies.store import atomic_write, atomic_write_text
+from studies.sweep import policy_dir
 from studies.tables import fmt_rate, rate_cell
 
-__all__ = ["SeedsError", "compare_studies", "load_runs", "run_table", "summarize_runs",
-           "two_level_bootstrap"]
+__all__ = ["SeedsError", "accepted_summary", "attach_train_success", "compare_studies",
+           "load_runs", "run_table", "summarize_runs", "two_level_bootstrap"]
 
 DEFAULT_VARIANT = r"^seed \d+$"
 OUTCOMES = ("success", "collision", "timeout")
@@ -196,6 +207,42 @@ def summarize_runs(table: pd.DataFrame, n_boot: int = 10000, seed: int = 0) -> p
     return pd.DataFrame(out)
 
 
+def attach_train_success(table: pd.DataFrame, dirs, min_train_success: float) -> pd.DataFrame:
+    """``table`` with each run's ``train_success`` (its training ``summary.json``'s
+    ``success_rate``, found under ``<study dir>/policies/``) and ``accepted``
+    (``train_success >= min_train_success``)."""
+    by_name = {Path(d).resolve().name: Path(d) for d in dirs}
+    values = []
+    for _, r in table.iterrows():
+        variant = r["run"].split("/", 1)[1]
+        path = policy_dir(by_name[r["study"]], r["env"], variant, r["method"]) / "summary.json"
+        if not path.is_file():
+            raise SeedsError(f"{path} does not exist: --min-train-success reads each run's "
+                             "training summary, which the study's --train-missing writes; "
+                             "train the run there, or drop --min-train-success")
+        try:
+            values.append(float(json.loads(path.read_text())["success_rate"]))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise SeedsError(f"{path} holds no training success_rate ({e!r}): is it the "
+                             "summary.json of a learners.train run?") from None
+    out = table.assign(train_success=values)
+    out["accepted"] = out["train_success"] >= min_train_success
+    return out
+
+
+def accepted_summary(table: pd.DataFrame, min_train_success: float, n_boot: int = 10000,
+                     seed: int = 0) -> pd.DataFrame:
+    """:func:`summarize_runs` of each study's accepted runs alone (``attach_train_success``
+    first), one row per (env, method, study) with at least one accepted run."""
+    frames = []
+    for study in dict.fromkeys(table["study"]):
+        t = table[(table["study"] == study) & table["accepted"]]
+        if len(t):
+            label = f"{study}, train success >= {min_train_success:g}"
+            frames.append(summarize_runs(t.assign(study=label), n_boot, seed))
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
 def _counts(t: pd.DataFrame) -> np.ndarray:
     """Each run's outcome counts, exact from its rates (k / n) and episode count."""
     return np.rint(t[list(OUTCOMES)].to_numpy() * t[["episodes"]].to_numpy()).astype(np.int64)
@@ -245,15 +292,19 @@ def _pct(x: float) -> str:
 def to_markdown(table: pd.DataFrame, summary: pd.DataFrame,
                 compare: pd.DataFrame | None = None) -> str:
     """The run table, the summary and (if any rows) the comparison as markdown tables."""
-    lines = ["| env | method | run | episodes | success % | collision % | meets |",
-             "|---|---|---|---|---|---|---|"]
+    selected = "train_success" in table
+    extra = " train success | accepted |" if selected else ""
+    lines = ["| env | method | run | episodes | success % | collision % | meets |" + extra,
+             "|---|---|---|---|---|---|---|" + "---|---|" * selected]
     for _, r in table.iterrows():
         meets = ", ".join(k.removeprefix("meets_") for k in ("meets_success", "meets_collision")
                           if bool(r.get(k, False))) or "-"
         rates = " | ".join(fmt_rate(r[o], r[f"{o}_lo"], r[f"{o}_hi"])
                            for o in ("success", "collision"))
+        cells = (f" {r['train_success']:.2f} | {'yes' if r['accepted'] else 'no'} |"
+                 if selected else "")
         lines.append(f"| {r['env']} | {r['method']} | {r['run']} | {r['episodes']} | "
-                     f"{rates} | {meets} |")
+                     f"{rates} | {meets} |" + cells)
     lines += ["", "| env | method | study | runs | mean success % | mean collision % "
               "| worst success % | worst collision % | meet success | meet collision | meet both |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -305,6 +356,9 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
                     help="a run meets the success target when its success rate >= this")
     ap.add_argument("--collision-target", type=_rate_arg, default=None,
                     help="a run meets the collision target when its collision rate <= this")
+    ap.add_argument("--min-train-success", type=_rate_arg, default=None, metavar="RATE",
+                    help="also summarise each study's runs whose training success (last "
+                         "log window of training episodes) is at least RATE")
     ap.add_argument("--out", default=None, help="write seeds.csv, summary.csv, seeds.md here")
     ap.add_argument("--boot", type=int, default=10000, help="bootstrap replicates")
     ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
@@ -314,10 +368,16 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     targets = Targets(args.success_target, args.collision_target)
     try:
         runs = load_runs(args.dirs, args.variant)
+        table = run_table(runs, targets)
+        if args.min_train_success is not None:
+            table = attach_train_success(table, args.dirs, args.min_train_success)
     except SeedsError as e:
         sys.exit(f"studies.seeds: {e}")
-    table = run_table(runs, targets)
     summary = summarize_runs(table, args.boot, args.seed)
+    if args.min_train_success is not None:
+        summary = pd.concat([summary, accepted_summary(table, args.min_train_success,
+                                                       args.boot, args.seed)],
+                            ignore_index=True)
     compare = compare_studies(table, args.boot, args.seed)
     text = to_markdown(table, summary, compare)
     print(text, end="")

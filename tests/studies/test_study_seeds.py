@@ -1,5 +1,6 @@
 """studies.seeds: per-run rates, target counts over runs, the two-level bootstrap, errors."""
 
+import json
 import re
 
 import numpy as np
@@ -164,3 +165,39 @@ def test_main_writes_the_comparison_with_two_studies(tmp_path, capsys):
     assert cmp["study"].tolist() == ["b"] and cmp["reference"].tolist() == ["a"]
     main([str(a), "--boot", "200", "--out", str(tmp_path / "one")])
     assert not (tmp_path / "one" / "compare.csv").exists()
+
+
+def _train_summaries(study, success: dict[str, float], env="AUV2D-v0"):
+    """The summary.json that --train-missing writes beside each run's policy."""
+    for variant, rate in success.items():
+        d = study / "policies" / env / variant / "cac"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps({"success_rate": rate, "episodes": 4000}))
+
+
+def test_selection_by_training_success(tmp_path, capsys):
+    a = _study(tmp_path / "a", {"seed 1": (95, 3, 2), "seed 2": (40, 4, 56),
+                                "seed 3": (92, 4, 4)})
+    _train_summaries(a, {"seed 1": 0.9, "seed 2": 0.5, "seed 3": 0.75})
+    table, summary = main([str(a), "--success-target", "0.9", "--collision-target", "0.05",
+                           "--min-train-success", "0.75", "--boot", "200"])
+    assert table.set_index("run")["accepted"].to_dict() == {
+        "a/seed 1": True, "a/seed 2": False, "a/seed 3": True}  # 0.75 meets ">= 0.75"
+    rows = summary.set_index("study")
+    assert rows.loc["a", "runs"] == 3 and rows.loc["a", "meets_both"] == 2
+    kept = rows.loc["a, train success >= 0.75"]
+    assert kept["runs"] == 2 and kept["meets_both"] == 2
+    assert kept["mean_success"] == pytest.approx((0.95 + 0.92) / 2)
+    out = capsys.readouterr().out
+    assert "| a/seed 2 | 100 | 40.0 [" in out and "| 0.50 | no |" in out
+    assert "| a, train success >= 0.75 | 2 |" in out
+
+
+def test_selection_without_training_summaries_says_what_to_do(tmp_path):
+    a = _study(tmp_path / "a", {"seed 1": (5, 0, 0)})
+    with pytest.raises(SystemExit, match=r"summary\.json does not exist.*--train-missing"):
+        main([str(a), "--min-train-success", "0.75"])
+    (a / "policies" / "AUV2D-v0" / "seed 1" / "cac").mkdir(parents=True)
+    (a / "policies" / "AUV2D-v0" / "seed 1" / "cac" / "summary.json").write_text("{}")
+    with pytest.raises(SystemExit, match="no training success_rate"):
+        main([str(a), "--min-train-success", "0.75"])
