@@ -37,7 +37,8 @@ the ``summary.json`` that ``--train-missing`` writes beside the policy, the "tra
 of ``learners.reproduce --summary``) is added to the run table (``train_success``,
 ``accepted``), and the summary gains one row per study for its accepted runs alone
 (``study`` = ``"<study>, train success >= RATE"``): what the recipe delivers when runs that
-train poorly are retrained rather than shipped. The comparison stays on all runs.
+train poorly are retrained rather than shipped. The comparison stays on all runs. A
+threshold chosen by looking at runs is tested only on runs trained after it was fixed.
 
 Every run of a group must have been evaluated on the same scenes (the same ``seed`` column
 values); otherwise their rates are not comparable and the command stops, naming the runs.
