@@ -215,7 +215,7 @@ def attach_train_success(table: pd.DataFrame, dirs, min_train_success: float) ->
     by_name = {Path(d).resolve().name: Path(d) for d in dirs}
     values = []
     for _, r in table.iterrows():
-        variant = r["run"].split("/", 1)[1]
+        variant = r["run"].removeprefix(r["study"] + "/")  # load_runs' label, inverted
         path = policy_dir(by_name[r["study"]], r["env"], variant, r["method"]) / "summary.json"
         if not path.is_file():
             raise SeedsError(f"{path} does not exist: --min-train-success reads each run's "
