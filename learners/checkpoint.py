@@ -101,6 +101,7 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "rms_t": t.rms_t,
         "cert_ema": t.cert_ema,
         "cert_ref": t.cert_ref,
+        "anneal_start": t.anneal_start,
         "env_step": t.env_step,
         "updates": t.updates,
         "phase_index": t.phase_index,

@@ -129,6 +129,21 @@ class TrainConfig:
     The RMSprop step's length per coordinate does not shrink as the task gradient does, so
     a constant step size keeps the policy moving to the end; annealing it lets the final
     policy settle (cf. the linear step-size annealing of PPO's reference implementation)."""
+    stage2_anneal_gate: float | None = None
+    """Stage 2 with ``stage2_lr_final``: start the anneal on progress, not on the clock.
+
+    None (the default) anneals from Stage 2's first env step. A rate ``s`` in (0, 1] holds
+    the step size at ``stage2_lr`` until the training success rate over the last
+    ``log_window`` episodes first reaches ``s`` (or ``stage2_anneal_min_steps`` before the
+    run's end, whichever comes first), then anneals linearly from there to
+    ``stage2_lr_final`` at the last env step. A run slow to leave Stage 1's waiting
+    behaviour then keeps the full step for as long as it needs it, where the clock-driven
+    anneal would shrink it; the env step at which the anneal started is in ``summary.json``
+    (``stage2_anneal_start``) and the checkpoint."""
+    stage2_anneal_min_steps: int = 0
+    """With ``stage2_anneal_gate``: the anneal starts at the latest this many env steps
+    before the run's end, so that it always lasts at least that long (0: only the gate
+    starts it, and a run that never reaches the gate ends at ``stage2_lr``)."""
     rmsprop_decay: float = 0.99
     """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
     rmsprop_eps: float = 1e-8
@@ -255,6 +270,21 @@ class TrainConfig:
                 and 0.0 <= self.stage2_lr_final <= self.stage2_lr and self.two_stage):
             fail("stage2_lr_final", "must be None or in [0, stage2_lr], and applies to the "
                  f"two-stage methods {TWO_STAGE} (the others have no Stage 2)")
+        if self.stage2_anneal_gate is not None and not (
+                isinstance(self.stage2_anneal_gate, int | float)
+                and not isinstance(self.stage2_anneal_gate, bool)
+                and 0.0 < self.stage2_anneal_gate <= 1.0 and self.stage2_lr_final is not None):
+            fail("stage2_anneal_gate", "must be None or a success rate in (0, 1], and needs "
+                 "stage2_lr_final (it says when that anneal starts)")
+        s2 = dict(self.stage_steps()).get("stage2", 0) if self.two_stage else 0
+        if isinstance(self.stage2_anneal_min_steps, bool) or not (
+                isinstance(self.stage2_anneal_min_steps, int)
+                and 0 <= self.stage2_anneal_min_steps <= s2):
+            fail("stage2_anneal_min_steps", f"must be an integer in [0, {s2}] (Stage 2's "
+                 "env steps)")
+        if self.stage2_anneal_min_steps and self.stage2_anneal_gate is None:
+            fail("stage2_anneal_min_steps", "applies with stage2_anneal_gate (without it the "
+                 "anneal spans all of Stage 2)")
         if self.stage2_step not in ("rmsprop", "sgd"):
             fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
         if not 0.0 <= self.rmsprop_decay < 1.0:

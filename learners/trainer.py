@@ -177,6 +177,7 @@ class Trainer:
         # value at the end of Stage 1 (TrainConfig.cert_tolerance).
         self.cert_ema = math.nan
         self.cert_ref = math.nan
+        self.anneal_start = math.nan  # env step of stage2_anneal_gate's start (NaN: not yet)
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps), self.obs_dim, self.act_dim)
 
         self.env_step = 0
@@ -468,6 +469,7 @@ class Trainer:
             c12 = dot(h1, h2) / max(norm(h1) * norm(h2), 1e-300)
             active, status, ratio = c12 < cfg.delta, "unrestricted", 1.0
         self.timing["solve_s"] += time.perf_counter() - ts
+        self._check_anneal_gate()
         lr = self.stage2_step_size()
         with torch.no_grad():
             theta_old = parameters_to_vector(self.actor_params)
@@ -491,15 +493,34 @@ class Trainer:
             **({"step_size": lr} if cfg.stage2_lr_final is not None else {}),
         }
 
+    def _check_anneal_gate(self) -> None:
+        """``stage2_anneal_gate``: start the anneal at this env step once the training
+        success rate reaches the gate, or ``stage2_anneal_min_steps`` before the end."""
+        cfg = self.cfg
+        if cfg.stage2_anneal_gate is None or not math.isnan(self.anneal_start):
+            return
+        deadline = cfg.steps - cfg.stage2_anneal_min_steps if cfg.stage2_anneal_min_steps else None
+        if deadline is not None and self.env_step >= deadline:
+            self.anneal_start = float(self.env_step)
+        elif self._episodes and self.episode_stats()["success_rate"] >= cfg.stage2_anneal_gate:
+            self.anneal_start = float(self.env_step)
+
     def stage2_step_size(self) -> float:
         """The Stage-2 actor step size at the current env step: ``stage2_lr``, or with
-        ``stage2_lr_final`` the linear interpolation from ``stage2_lr`` at Stage 2's first
-        env step to ``stage2_lr_final`` at ``steps`` (a function of the env step alone, so a
-        resumed run continues the same schedule)."""
+        ``stage2_lr_final`` the linear interpolation from ``stage2_lr`` at the anneal's
+        start to ``stage2_lr_final`` at ``steps``. The anneal starts at Stage 2's first env
+        step, or with ``stage2_anneal_gate`` where :meth:`_check_anneal_gate` latched it
+        (``stage2_lr`` until then). A function of the env step and that latch, both in the
+        checkpoint, so a resumed run continues the same schedule."""
         cfg = self.cfg
         if cfg.stage2_lr_final is None:
             return cfg.stage2_lr
-        start = cfg.stage2_start()
+        if cfg.stage2_anneal_gate is None:
+            start = cfg.stage2_start()
+        elif math.isnan(self.anneal_start):
+            return cfg.stage2_lr
+        else:
+            start = int(self.anneal_start)
         frac = min(max((self.env_step - start) / max(cfg.steps - start, 1), 0.0), 1.0)
         return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
 
@@ -599,6 +620,8 @@ class Trainer:
             "overall_updates_per_s": n_updates / wall,
             **self.timing,
             **self.episode_stats(),
+            **({"stage2_anneal_start": None if math.isnan(self.anneal_start)
+                else int(self.anneal_start)} if cfg.stage2_anneal_gate is not None else {}),
         }
         if self.out_dir is not None:
             # Replay data goes with the final checkpoint whenever intermediate ones carried it,
@@ -672,6 +695,7 @@ class Trainer:
         self.rms_t = int(st["rms_t"])
         self.cert_ema = float(st.get("cert_ema", math.nan))
         self.cert_ref = float(st.get("cert_ref", math.nan))
+        self.anneal_start = float(st.get("anneal_start", math.nan))
         self.env_step, self.updates = int(st["env_step"]), int(st["updates"])
         self.phase_index, self.n_episodes = int(st["phase_index"]), int(st["n_episodes"])
         self.stage2_warm = bool(st["stage2_warm"])

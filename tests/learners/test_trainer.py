@@ -433,6 +433,87 @@ def test_stage2_step_size_anneals_linearly_to_its_final_value():
         TrainConfig(env_id=ENV, method="cac", stage2_lr=1e-4, stage2_lr_final=1e-3)
 
 
+def test_stage2_anneal_gate_holds_the_step_until_training_success_reaches_it():
+    """stage2_anneal_gate: stage2_lr until the training success rate first reaches the gate
+    (latched: a later drop does not undo it), then linear to stage2_lr_final at the end;
+    stage2_anneal_min_steps starts it by that many steps before the end at the latest."""
+    from learners.trainer import _COLLISION, _SUCCESS
+
+    def episodes(tr, n_success, n=10):
+        tr._episodes.clear()
+        tr._episodes.extend([(_SUCCESS, 0, 0, 0, 1)] * n_success
+                            + [(_COLLISION, 0, 0, 0, 1)] * (n - n_success))
+
+    kw = dict(stage2_lr=1e-3, stage2_lr_final=0.0, stage2_anneal_gate=0.5)
+    tr = _trainer(**kw, stage2_anneal_min_steps=1000)  # steps=4000, Stage 2 from 2000
+    tr.env_step = 2200
+    episodes(tr, 4)  # 0.4 < 0.5: held
+    tr._check_anneal_gate()
+    assert math.isnan(tr.anneal_start) and tr.stage2_step_size() == 1e-3
+    tr.env_step = 2500
+    episodes(tr, 5)  # reaches the gate
+    tr._check_anneal_gate()
+    assert tr.anneal_start == 2500
+    episodes(tr, 0)  # a later drop keeps the anneal going
+    for env_step, lr in ((2500, 1e-3), (3250, 5e-4), (4000, 0.0)):
+        tr.env_step = env_step
+        tr._check_anneal_gate()
+        assert tr.anneal_start == 2500
+        assert math.isclose(tr.stage2_step_size(), lr, rel_tol=1e-12, abs_tol=1e-18)
+    late = _trainer(**kw, stage2_anneal_min_steps=1000)
+    episodes(late, 0)
+    late.env_step = 2999
+    late._check_anneal_gate()
+    assert math.isnan(late.anneal_start)
+    late.env_step = 3000  # steps - stage2_anneal_min_steps: the deadline
+    late._check_anneal_gate()
+    assert late.anneal_start == 3000
+    never = _trainer(**kw)  # no deadline: a run that never reaches the gate keeps lr
+    episodes(never, 1)
+    never.env_step = 4000
+    never._check_anneal_gate()
+    assert math.isnan(never.anneal_start) and never.stage2_step_size() == 1e-3
+    for bad in (dict(stage2_anneal_gate=0.5),  # without stage2_lr_final
+                dict(stage2_lr_final=0.0, stage2_anneal_gate=0.0),
+                dict(stage2_lr_final=0.0, stage2_anneal_gate=1.5),
+                dict(stage2_lr_final=0.0, stage2_anneal_gate=True)):
+        with pytest.raises(ValueError, match="stage2_anneal_gate"):
+            TrainConfig(env_id=ENV, method="cac", **bad)
+    for bad in (dict(stage2_lr_final=0.0, stage2_anneal_min_steps=100),  # without a gate
+                dict(stage2_lr_final=0.0, stage2_anneal_gate=0.5, stage2_anneal_min_steps=-1),
+                dict(stage2_lr_final=0.0, stage2_anneal_gate=0.5, stage2_anneal_min_steps=3000)):
+        with pytest.raises(ValueError, match="stage2_anneal_min_steps"):
+            TrainConfig(env_id=ENV, method="cac", steps=4000, **bad)
+
+
+def test_stage2_anneal_gate_in_a_training_run_and_its_checkpoint(tmp_path):
+    """A gate the short run never reaches: the logged step size stays stage2_lr until the
+    deadline, then falls linearly to 0 at the last step; the start goes to summary.json
+    and the checkpoint, and resume restores it."""
+    lr0, steps, min_steps = 3e-4, 1600, 400
+    kw = dict(env=ENV, method="cac", seed=1, steps=steps, progress=False,
+              learning_starts=400, stage2_critic_warmup=10, updates_per_step=1.0,
+              stage2_lr=lr0, stage2_lr_final=0.0, stage2_anneal_gate=1.0,
+              stage2_anneal_min_steps=min_steps, checkpoint_every=800, **SMALL)
+    s = learners.train(out=tmp_path, **kw)
+    log = pd.read_csv(tmp_path / "log.csv")
+    log = log[(log["stage"] == "stage2") & log["step_dot_g1"].notna()]
+    start = s["stage2_anneal_start"]
+    assert start == log[log["env_step"] >= steps - min_steps]["env_step"].iloc[0]
+    held = log[log["env_step"] < start]
+    assert len(held) >= 40 and (held["step_size"] == lr0).all()
+    after = log[log["env_step"] >= start]
+    np.testing.assert_allclose(after["step_size"],
+                               lr0 * (1.0 - (after["env_step"] - start) / (steps - start)),
+                               rtol=1e-12, atol=1e-15)
+    assert json.loads((tmp_path / "summary.json").read_text())["stage2_anneal_start"] == start
+    assert learners.load_checkpoint(tmp_path)["anneal_start"] == start
+    cfg = TrainConfig.from_dict(json.loads((tmp_path / "config.json").read_text()))
+    t = Trainer(cfg, None, progress=False)
+    t.resume(tmp_path / "checkpoint.pt")
+    assert t.anneal_start == start
+
+
 def test_certificate_tail_tracks_the_lowest_values_of_the_batch():
     """cert_tail = q: c_pi folds in (1 - gamma) times the mean of the lowest ceil(q n)
     per-state values, not the batch mean; None keeps the mean."""
