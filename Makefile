@@ -41,7 +41,8 @@ reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
 	$(VPY) -m learners.reproduce --recipe paper
 
-# The README's results, command for command (each study resumes if interrupted).
+# The results of the README and docs/auv2d_experiments.md, command for command (each study
+# resumes if interrupted).
 results: $(STAMP)
 	$(VPY) -m studies.compare --full --envs safenav/Nav2D-v0 \
 	    --methods nominal,cbf_qp,mpc_cbf,cac,cac+shield,safety_only,goal_only,balanced,unrestricted \
