@@ -233,7 +233,8 @@ def summary_table(root: Path = PRETRAINED_DIR,
     shipped layout by default, whose rows name the recipe, or e.g. a study's ``policies/``
     folder, whose rows name the run's directory). A summary without a wall time reads NaN
     there. ``recovery_window = (start, end)`` adds the guard's recovery share over the
-    Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`).
+    Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`). Runs with
+    ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at.
     """
     root = Path(root)
     rows = []
@@ -251,7 +252,10 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
-                     **diagnostics(read_log(d / "log.csv"), recovery_window)})
+                     **diagnostics(read_log(d / "log.csv"), recovery_window),
+                     # TrainConfig.stage2_anneal_gate runs: where the anneal started
+                     **({"S2 anneal start": s["stage2_anneal_start"]}
+                        if "stage2_anneal_start" in s else {})})
     if root == PRETRAINED_DIR:  # by environment, its default recipe first
         rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)

@@ -195,6 +195,13 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     assert list(t.run) == ["v1/cac"] and t.method.iloc[0] == "cac"
     assert t[["wall min", "env steps/s", "updates/s"]].isna().all(axis=None)
     assert t["cert end S2"].iloc[0] == shipped_row["cert end S2"]
+    assert "S2 anneal start" not in t  # a run without stage2_anneal_gate
+    gated = tmp_path / "policies" / "v2" / "cac"
+    shutil.copytree(run, gated)
+    (gated / "summary.json").write_text(json.dumps({**s, "stage2_anneal_start": 123_456}))
+    t = summary_table(tmp_path / "policies")
+    assert list(t.run) == ["v1/cac", "v2/cac"]
+    assert np.isnan(t["S2 anneal start"].iloc[0]) and t["S2 anneal start"].iloc[1] == 123_456
 
 
 def test_stage2_diagnostics_read_the_log():
