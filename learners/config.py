@@ -276,7 +276,7 @@ class TrainConfig:
                 and 0.0 < self.stage2_anneal_gate <= 1.0 and self.stage2_lr_final is not None):
             fail("stage2_anneal_gate", "must be None or a success rate in (0, 1], and needs "
                  "stage2_lr_final (it says when that anneal starts)")
-        s2 = dict(self.stage_steps()).get("stage2", 0) if self.two_stage else 0
+        s2 = dict(self.stage_steps()).get("stage2", 0)  # 0 for the single-stage methods
         if isinstance(self.stage2_anneal_min_steps, bool) or not (
                 isinstance(self.stage2_anneal_min_steps, int)
                 and 0 <= self.stage2_anneal_min_steps <= s2):
