@@ -156,6 +156,14 @@ class TrainConfig:
     """Episodes in the moving success / collision / return statistics of the log."""
     torch_threads: int = 1
     """torch.set_num_threads for the run (2-core machine: leave a core to the rest)."""
+    update_threads: int = 1
+    """Python threads per update (1 or 2; 2 needs a second idle core).
+    With 2, the parts of an update that are independent run side by side: the two critics'
+    target values and steps whenever both train (Stage 2, single-stage methods with
+    ``train_safety_critic``), and Stage 2's two actor gradients g1 and g2 (concurrent
+    backward passes over the shared actor graph). Every tensor is computed by the same
+    operations on the same inputs as with 1, so the run's log and weights are the same bit
+    for bit (tested); only the wall time changes."""
     checkpoint_every: int = 0
     """Environment steps between intermediate checkpoints (with replay data, for resuming)."""
     save_replay: bool = False
@@ -202,6 +210,7 @@ class TrainConfig:
             "stage2_critic_warmup",
             "log_window",
             "torch_threads",
+            "update_threads",
             "checkpoint_every",
             "policy_snapshot_every",
         ):
@@ -222,6 +231,8 @@ class TrainConfig:
                      "policy_snapshot_every"):
             if getattr(self, name) < 0:
                 fail(name, "must be >= 0")
+        if self.update_threads not in (1, 2):
+            fail("update_threads", "must be 1 or 2 (one update has two independent halves)")
         if not 0.0 < self.stage1_fraction < 1.0:
             fail("stage1_fraction", "must lie in (0, 1)")
         if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):

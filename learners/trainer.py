@@ -62,6 +62,7 @@ runs give byte-identical logs; timings go to ``summary.json``.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import copy
 import csv
 import dataclasses
@@ -191,6 +192,10 @@ class Trainer:
         self.stage2_warm = False
         self.actor_ema: Actor | None = None   # TrainConfig.actor_ema's average, once started
         self.timing = {"collect_s": 0.0, "update_s": 0.0, "solve_s": 0.0}
+        self._pool = (  # TrainConfig.update_threads: the worker of _both
+            concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="safenav-update")
+            if cfg.update_threads == 2 else None
+        )
 
     def _critic_pair(self) -> tuple[TwinQ, TwinQ]:
         q = TwinQ(self.obs_dim, self.act_dim, self.cfg.critic_hidden, self.gen)
@@ -312,24 +317,44 @@ class Trainer:
         y1 = y2 = None
         with torch.no_grad():
             a_next, logp_next = self.actor.sample(t["next_obs"], self._noise(len(t["r1"])))
-            if self.train_q1:
-                a1 = (
-                    self.actor.act_mean(t["next_obs"])
-                    if self.cfg.v1_target_action == "mean"
-                    else a_next
-                )
-                v1_next = self.q1_targ(t["next_obs"], a1).min(0).values
+            a1 = (
+                self.actor.act_mean(t["next_obs"])
+                if self.train_q1 and self.cfg.v1_target_action == "mean"
+                else a_next
+            )
+            train_q2 = self.q2 is not None and self._q2_active()
+            q1_next, q2_next = self._both(
+                (lambda: self.q1_targ(t["next_obs"], a1)) if self.train_q1 else None,
+                (lambda: self.q2_targ(t["next_obs"], a_next)) if train_q2 else None,
+            )
+            absorbing = t["goal"] | t["collision"]
+            if q1_next is not None:
                 v1_end = torch.where(t["goal"], 1.0 / (1.0 - g), 0.0)
-                absorbing = t["goal"] | t["collision"]
-                y1 = t["r1"] + g * torch.where(absorbing, v1_end, v1_next)
-            if self.q2 is not None and self._q2_active():
-                soft = self.q2_targ(t["next_obs"], a_next).min(
-                    0
-                ).values - self.alpha * logp_next.to(torch.float32)
+                y1 = t["r1"] + g * torch.where(absorbing, v1_end, q1_next.min(0).values)
+            if q2_next is not None:
+                soft = q2_next.min(0).values - self.alpha * logp_next.to(torch.float32)
                 r, v_end = self.task_reward_and_terminal(t)
-                absorbing = t["goal"] | t["collision"]
                 y2 = r + g * torch.where(absorbing, v_end.to(torch.float32), soft)
         return y1, y2
+
+    def _both(self, first, second) -> tuple[Any, Any]:
+        """``(first(), second())``, either callable None for "nothing to do" (None back).
+        With ``update_threads = 2`` and both given, ``first`` runs on the worker thread
+        while this thread runs ``second``, in torch's grad mode here (thread-local)."""
+        if self._pool is None or first is None or second is None:
+            return (None if first is None else first()), (None if second is None else second())
+        grad = torch.is_grad_enabled()
+
+        def run():
+            with torch.set_grad_enabled(grad):
+                return first()
+
+        future = self._pool.submit(run)
+        try:
+            b = second()
+        finally:
+            concurrent.futures.wait([future])  # never leave the worker running
+        return future.result(), b
 
     def _q2_active(self) -> bool:
         return self.phase in ("stage2", "single")
@@ -359,11 +384,15 @@ class Trainer:
         t = self._tensors(self.buffer.sample(self.cfg.batch_size, self.rng))
         row: dict[str, Any] = {}
         y1, y2 = self.targets(t)
-        if y1 is not None:
-            row["q1_loss"], row["q1_mean"] = self._critic_step(self.q1, self.q1_opt, t, y1)
+        s1, s2 = self._both(
+            None if y1 is None else lambda: self._critic_step(self.q1, self.q1_opt, t, y1),
+            None if y2 is None else lambda: self._critic_step(self.q2, self.q2_opt, t, y2),
+        )
+        if s1 is not None:
+            row["q1_loss"], row["q1_mean"] = s1
             row["certificate_mean"] = (1.0 - self.cfg.gamma) * row["q1_mean"]
-        if y2 is not None:
-            row["q2_loss"], row["q2_mean"] = self._critic_step(self.q2, self.q2_opt, t, y2)
+        if s2 is not None:
+            row["q2_loss"], row["q2_mean"] = s2
         if actor:
             averaging = self.cfg.actor_ema > 0 and (self.phase == "stage2"
                                                     or not self.cfg.two_stage)
@@ -428,11 +457,16 @@ class Trainer:
         """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring)."""
         cfg = self.cfg
         a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
-        v1 = self.q1(t["obs"], a).min(0).values.to(torch.float64)
+        q1_pi, q2_pi = self._both(lambda: self.q1(t["obs"], a), lambda: self.q2(t["obs"], a))
+        v1 = q1_pi.min(0).values.to(torch.float64)
         j1 = v1.mean()
-        j2 = (self.q2(t["obs"], a).min(0).values.to(torch.float64) - self.alpha * logp).mean()
-        g1 = flat_grad(j1, self.actor_params, retain_graph=True).numpy()
-        g2 = flat_grad(j2, self.actor_params, retain_graph=False).numpy()
+        j2 = (q2_pi.min(0).values.to(torch.float64) - self.alpha * logp).mean()
+        # Two backward passes over the shared actor graph: concurrent ones must both keep it.
+        shared = self._pool is not None
+        g1, g2 = self._both(
+            lambda: flat_grad(j1, self.actor_params, retain_graph=True).numpy(),
+            lambda: flat_grad(j2, self.actor_params, retain_graph=shared).numpy(),
+        )
         # autograd.grad leaves the critics' .grad untouched: this step moves the actor only.
         ts = time.perf_counter()
         precond = None

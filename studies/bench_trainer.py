@@ -18,6 +18,8 @@ the machine's load: run it alone and read the ratios.
 ``torch_threads=2``) benchmarks a second configuration, the first with those TrainConfig
 fields changed, in the same process with the rounds interleaved, and prints the ratio of
 the two projected update times: a candidate recipe's saving, measured side by side.
+``--set update_threads=2`` measures the two-thread update, which changes no number of the
+run, only its time (``TrainConfig.update_threads``).
 """
 
 from __future__ import annotations

@@ -226,6 +226,41 @@ def test_two_seeded_runs_give_identical_logs(tmp_path):
     assert other["env_steps"] == 1200
 
 
+@pytest.mark.parametrize("method", ["cac", "balanced"])
+def test_two_update_threads_give_the_same_run_bit_for_bit(tmp_path, method):
+    # cac: both critics and g1 / g2 side by side in Stage 2; balanced: both critics in its
+    # single stage (train_safety_critic). The parallel halves must not change one bit.
+    kw = dict(env=ENV, method=method, seed=5, steps=1200, progress=False,
+              learning_starts=300, stage2_critic_warmup=5, updates_per_step=1.0,
+              cert_tolerance=0.05 if method == "cac" else None, **SMALL)
+    learners.train(out=tmp_path / "one", **kw)
+    learners.train(out=tmp_path / "two", update_threads=2, **kw)
+    a = (tmp_path / "one" / "log.csv").read_bytes()
+    assert len(a.splitlines()) > 50
+    assert (tmp_path / "two" / "log.csv").read_bytes() == a
+    ca = torch.load(tmp_path / "one" / "checkpoint.pt", weights_only=True)
+    cb = torch.load(tmp_path / "two" / "checkpoint.pt", weights_only=True)
+    for net in ("actor", "q1", "q1_targ", "q2", "q2_targ"):
+        for k, v in ca[net].items():
+            assert torch.equal(v, cb[net][k]), (net, k)
+    assert json.loads((tmp_path / "two" / "config.json").read_text())["update_threads"] == 2
+
+
+def test_update_threads_is_validated_and_a_worker_error_surfaces():
+    with pytest.raises(ValueError, match="update_threads"):
+        TrainConfig(env_id=ENV, update_threads=3)
+    tr = _trainer(update_threads=2)
+    done = []
+
+    def fail():
+        raise RuntimeError("worker half failed")
+
+    with pytest.raises(RuntimeError, match="worker half failed"):
+        tr._both(fail, lambda: done.append(1))
+    assert done == [1]  # the other half ran to its end first
+    assert tr._both(lambda: 1, None) == (1, None)
+
+
 def test_every_method_runs_and_logs_its_stages():
     for method, stages in [
         ("safety_only", {"stage1"}),
