@@ -235,6 +235,8 @@ def summary_table(root: Path = PRETRAINED_DIR,
     there. ``recovery_window = (start, end)`` adds the guard's recovery share over the
     Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`). Runs with
     ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at.
+    A table with a run on two update threads (``TrainConfig.update_threads``) gets a
+    ``threads`` column, torch threads / update threads of each run, to read its wall time by.
     """
     root = Path(root)
     rows = []
@@ -255,7 +257,11 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      **diagnostics(read_log(d / "log.csv"), recovery_window),
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
-                        if "stage2_anneal_start" in s else {})})
+                        if "stage2_anneal_start" in s else {}),
+                     "threads": f"{cfg.get('torch_threads', 1)} / {cfg.get('update_threads', 1)}"})
+    if all(r["threads"].endswith(" / 1") for r in rows):  # the column only where it tells
+        for r in rows:
+            del r["threads"]
     if root == PRETRAINED_DIR:  # by environment, its default recipe first
         rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)

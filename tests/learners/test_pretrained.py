@@ -202,6 +202,11 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     t = summary_table(tmp_path / "policies")
     assert list(t.run) == ["v1/cac", "v2/cac"]
     assert np.isnan(t["S2 anneal start"].iloc[0]) and t["S2 anneal start"].iloc[1] == 123_456
+    assert "threads" not in t  # every run on one update thread
+    cfg = json.loads((gated / "config.json").read_text())
+    (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2}))
+    t = summary_table(tmp_path / "policies")
+    assert list(t.threads) == ["1 / 1", "1 / 2"]
 
 
 def test_stage2_diagnostics_read_the_log():
