@@ -258,10 +258,12 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
                         if "stage2_anneal_start" in s else {}),
-                     "threads": f"{cfg.get('torch_threads', 1)} / {cfg.get('update_threads', 1)}"})
-    if all(r["threads"].endswith(" / 1") for r in rows):  # the column only where it tells
-        for r in rows:
-            del r["threads"]
+                     "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1))})
+    two_update_threads = any(r["threads"][1] != 1 for r in rows)
+    for r in rows:  # the column only where it tells
+        torch_threads, update_threads = r.pop("threads")
+        if two_update_threads:
+            r["threads"] = f"{torch_threads} / {update_threads}"
     if root == PRETRAINED_DIR:  # by environment, its default recipe first
         rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)
