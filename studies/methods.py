@@ -9,6 +9,9 @@
 ``unrestricted``          ``learners.pretrained(env_id, method)``
 ``<learned>+shield``      the learned policy inside ``controllers.make("shielded", env,
                           inner=policy, **options)`` (a CBF-QP filter over it)
+``<learned>+cert``        the learned policy filtered by its own safety critic,
+                          ``learners.deploy.CertificateFilter(env, checkpoint, **options)``
+                          (options ``threshold``, ``samples``; needs ``checkpoint.pt``)
 =====================  ===================================================================
 
 A variant's ``model_scale`` gives the model-based part of a controller a mismatched model
@@ -33,6 +36,7 @@ __all__ = ["LEARNED", "MODEL_BASED", "Unavailable", "build", "check_buildable", 
 MODEL_BASED = ("nominal", "cbf_qp", "mpc_cbf")
 LEARNED = ("cac", "safety_only", "goal_only", "balanced", "unrestricted")
 SHIELD_SUFFIX = "+shield"
+CERT_SUFFIX = "+cert"
 
 
 class Unavailable(RuntimeError):
@@ -48,7 +52,8 @@ class Unavailable(RuntimeError):
 
 
 def known_methods() -> list[str]:
-    return [*MODEL_BASED, *LEARNED, *(m + SHIELD_SUFFIX for m in LEARNED)]
+    return [*MODEL_BASED, *LEARNED, *(m + SHIELD_SUFFIX for m in LEARNED),
+            *(m + CERT_SUFFIX for m in LEARNED)]
 
 
 def is_known(method: str) -> bool:
@@ -61,7 +66,7 @@ def is_learned(method: str) -> bool:
 
 def learned_part(method: str) -> str | None:
     """The learned policy a method runs (``cac`` for ``cac+shield``), or None."""
-    base = method.removesuffix(SHIELD_SUFFIX)
+    base = method.removesuffix(SHIELD_SUFFIX).removesuffix(CERT_SUFFIX)
     return base if base in LEARNED else None
 
 
@@ -159,6 +164,13 @@ def resolve(spec, checkpoints: dict[str, Any], pretrained: bool = True,
         _require_controller("shielded")
     path = _checkpoint(base, spec.env_id, spec.seed, checkpoints, pretrained, spec.variant,
                        optional, recipe)
+    if spec.method.endswith(CERT_SUFFIX) and not (
+            (path / "checkpoint.pt").is_file() if path.is_dir() else path.suffix == ".pt"):
+        from studies.spec import StudyError
+
+        raise StudyError(f"{spec.method} on {spec.env_id} (variant {spec.variant!r}) needs the "
+                         f"safety critic of a training checkpoint, and {str(path)!r} has none: "
+                         f"name a run directory holding checkpoint.pt, or a checkpoint.pt")
     return dataclasses.replace(spec, checkpoint=str(path), checkpoint_sha256=_sha256(path))
 
 
@@ -210,47 +222,6 @@ class MismatchedModel:
         return getattr(self._inner, "last_result", None)
 
 
-class StochasticPolicy:
-    """The trained *stochastic* actor ``a ~ pi(.|s)`` of a ``checkpoint.pt``.
-
-    The safety critic (``v1_target_action = "sample"``) is the value of this policy, so the
-    calibration study's repeated rollouts sample from it; ``reset(seed)`` seeds the action
-    noise. Method option ``stochastic = true`` selects it instead of the deterministic
-    ``controllers.policy`` deployment file.
-    """
-
-    def __init__(self, env, checkpoint: str | Path) -> None:
-        import learners
-        from learners.networks import LOG_STD_MAX, LOG_STD_MIN
-
-        actor = learners.load_critic(checkpoint).actor
-        # numpy copies of the layers: per-step torch calls made the study's rollouts orders
-        # of magnitude slower than the numpy deterministic policy (compare mean_step_ms).
-        self._trunk = [(m.weight.detach().double().numpy(), m.bias.detach().double().numpy())
-                       for m in actor.trunk if hasattr(m, "weight")]
-        self._mean = (actor.mean.weight.detach().double().numpy(),
-                      actor.mean.bias.detach().double().numpy())
-        self._log_std = (actor.log_std.weight.detach().double().numpy(),
-                         actor.log_std.bias.detach().double().numpy())
-        self._log_std_range = (LOG_STD_MIN, LOG_STD_MAX)
-        self.act_dim = int(env.action_space.shape[0])
-        self._rng = np.random.default_rng(0)
-
-    def reset(self, seed: int | None = None) -> None:
-        self._rng = np.random.default_rng(0 if seed is None else int(seed))
-
-    def act(self, obs, info) -> np.ndarray:
-        """``tanh(mu(s) + sigma(s) * noise)``, as ``learners.networks.Actor.sample``."""
-        x = np.asarray(obs, dtype=float)
-        for w, b in self._trunk:
-            x = np.maximum(w @ x + b, 0.0)
-        mu = self._mean[0] @ x + self._mean[1]
-        lo, hi = self._log_std_range
-        log_std = lo + 0.5 * (hi - lo) * (np.tanh(self._log_std[0] @ x + self._log_std[1]) + 1)
-        noise = self._rng.standard_normal(self.act_dim)
-        return np.tanh(mu + np.exp(log_std) * noise).astype(np.float32)
-
-
 class Reseeded:
     """Runs ``inner`` with controller seed ``f(episode seed, repeat)`` (repeated rollouts)."""
 
@@ -289,8 +260,17 @@ def build(spec, env=None):
         def factory(**extra):
             return controllers.make(spec.method, env, **opts, **extra)
     else:
+        if spec.method.endswith(CERT_SUFFIX):
+            from learners.deploy import CertificateFilter
+
+            if spec.model_scale:
+                raise ValueError(f"model_scale does not apply to {spec.method!r} (a learned "
+                                 f"policy and its critic have no model)")
+            return env, CertificateFilter(env, spec.checkpoint, **opts)
         policy_opts = opts.pop("policy", {}) if spec.method.endswith(SHIELD_SUFFIX) else opts
         if policy_opts.pop("stochastic", False):
+            from learners.deploy import StochasticPolicy
+
             policy = StochasticPolicy(env, spec.checkpoint, **policy_opts)
         else:
             policy = controllers.make("policy", env, checkpoint=spec.checkpoint, **policy_opts)

@@ -56,6 +56,21 @@ def test_learned_and_shielded_rows(tiny_checkpoint, tmp_path):
     assert (rows[rows.method == "cac"].interventions == 0).all()
 
 
+def test_certificate_filtered_rows(tiny_checkpoint, tmp_path):
+    extra = '[method_options."cac+cert"]\nthreshold = 1.0\nsamples = 4\n'
+    study = parse_study(_study(tiny_checkpoint, ["cac", "cac+cert"], extra))
+    rows = run_study(study, tmp_path, workers=1, progress=False, log=lambda *_: None)
+    assert list(rows.method) == ["cac"] * 3 + ["cac+cert"] * 3
+    filtered = rows[rows.method == "cac+cert"]
+    # threshold 1.0 sends every step to the critic; most pick a sample over the mean action.
+    assert (filtered.interventions > 0).all() and (filtered.solver_failures == 0).all()
+    # A bare policy file has no critic: the study says so before anything runs.
+    npz = tmp_path / "policy.npz"
+    npz.write_bytes((tiny_checkpoint / "policy.npz").read_bytes())
+    with pytest.raises(StudyError, match="needs the safety critic of a training checkpoint"):
+        parse_study(_study(npz, ["cac+cert"]))
+
+
 def test_run_directory_fingerprint_covers_the_evaluated_files_only(tiny_checkpoint, tmp_path):
     # Averaging or selecting a run's snapshots writes next to its policy.npz: the rows
     # already evaluated from the run directory must stay valid (their run hash unchanged),

@@ -5,7 +5,7 @@ import numpy as np
 import torch
 
 import learners
-from studies.methods import StochasticPolicy
+from learners.deploy import StochasticPolicy
 
 
 def test_numpy_sample_matches_the_torch_actor():
