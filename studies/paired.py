@@ -1,0 +1,207 @@
+"""Two methods of one study on the same scenes: the per-run change, paired scene by scene.
+
+    python -m studies.paired STUDY_DIR --base cac --other cac+cert [--variant REGEX]
+                             [--out DIR] [--boot 10000] [--seed 0]
+
+A study that evaluates two methods on every variant (each variant one training run, e.g.
+``auv_cert.toml``: CAC with and without a filter) runs both on the same seeded scenes, so
+each scene is a matched pair. For every variant matching ``--variant`` (default: all) this
+reports both methods' success and collision rates, the change (``other - base``, points),
+and for each outcome the discordant scenes (``fixed``: the base failed the outcome's test
+and the other passed; ``broken``: the reverse; for collision, "passed" means no collision)
+with the two-sided exact McNemar test (a binomial test of ``fixed`` out of ``fixed +
+broken`` at 1/2). Over the runs: how many improve, how many get worse, and the mean change
+with a two-level percentile bootstrap interval (resample the runs, then each chosen run's
+paired scenes), so the spread between training runs widens it as much as the scenes do.
+
+Writes ``paired.csv`` (one row per run), ``paired_summary.csv`` and ``paired.md`` to
+``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.stats import binomtest
+
+from studies.store import atomic_write, atomic_write_text
+
+__all__ = ["PairedError", "load_pairs", "main", "pair_table", "summarize_pairs", "to_markdown"]
+
+OUTCOMES = ("success", "collision")
+KEY = ["env", "variant", "seed", "repeat"]
+
+
+class PairedError(ValueError):
+    """Bad input to the paired comparison; the message says what to pass instead."""
+
+
+def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFrame:
+    """One row per (env, variant, scene) evaluated by both methods: ``base_<outcome>`` and
+    ``other_<outcome>`` indicators (1 or 0) for each outcome of :data:`OUTCOMES`."""
+    path = Path(study_dir) / "episodes.csv"
+    if not path.is_file():
+        raise PairedError(f"{path} does not exist: pass a study's output directory (one "
+                          f"holding episodes.csv), e.g. results/auv_cert")
+    try:
+        pattern = re.compile(variant)
+    except re.error as e:
+        raise PairedError(f"--variant {variant!r} is not a regular expression: {e}") from None
+    rows = pd.read_csv(path)
+    missing = {"env", "method", "variant", "seed", "outcome"} - set(rows.columns)
+    if missing:
+        raise PairedError(f"{path} lacks the columns {sorted(missing)}: is it a study's "
+                          f"episodes.csv?")
+    if base == other:
+        raise PairedError(f"--base and --other are both {base!r}: name two methods")
+    rows["variant"] = rows["variant"].fillna("").astype(str)
+    if "repeat" not in rows:
+        rows["repeat"] = 0
+    methods = sorted(set(rows["method"]))
+    for m in (base, other):
+        if m not in methods:
+            raise PairedError(f"{path} has no rows of method {m!r}; its methods: {methods}")
+    rows = rows[rows["variant"].map(lambda v: pattern.search(v) is not None)]
+    sides = []
+    for side, m in (("base", base), ("other", other)):
+        r = rows[rows["method"] == m]
+        if r.duplicated(KEY).any():
+            raise PairedError(f"{path}: method {m!r} has a scene twice in one variant")
+        cols = {f"{side}_{o}": (r["outcome"] == o).astype(int) for o in OUTCOMES}
+        sides.append(pd.concat([r[KEY], pd.DataFrame(cols, index=r.index)], axis=1))
+    pairs = sides[0].merge(sides[1], on=KEY, how="inner")
+    if pairs.empty:
+        raise PairedError(f"no scene of {path} was evaluated by both {base!r} and {other!r}"
+                          + (f" in a variant matching {variant!r}" if variant else ""))
+    return pairs
+
+
+def _mcnemar(fixed: int, broken: int) -> float:
+    n = fixed + broken
+    return 1.0 if n == 0 else float(binomtest(fixed, n, 0.5).pvalue)
+
+
+def pair_table(pairs: pd.DataFrame) -> pd.DataFrame:
+    """One row per (env, variant): rates of both methods, the change, the discordant
+    scenes and the McNemar p-value of each outcome."""
+    out = []
+    for (env, var), g in pairs.groupby(["env", "variant"], sort=False):
+        row = {"env": env, "variant": var, "n": len(g)}
+        for o in OUTCOMES:
+            b, t = g[f"base_{o}"].to_numpy(), g[f"other_{o}"].to_numpy()
+            good_b, good_t = (b, t) if o == "success" else (1 - b, 1 - t)
+            fixed = int(((good_b == 0) & (good_t == 1)).sum())
+            broken = int(((good_b == 1) & (good_t == 0)).sum())
+            row |= {f"base_{o}": b.mean(), f"other_{o}": t.mean(),
+                    f"change_{o}": t.mean() - b.mean(), f"fixed_{o}": fixed,
+                    f"broken_{o}": broken, f"p_{o}": _mcnemar(fixed, broken)}
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _boot_mean_change(groups: list[np.ndarray], rng: np.random.Generator,
+                      n_boot: int) -> np.ndarray:
+    """Replicates of the mean over runs of each run's mean paired difference."""
+    r = len(groups)
+    means = np.empty(n_boot)
+    for i in range(n_boot):
+        pick = rng.integers(0, r, size=r)
+        means[i] = np.mean([groups[j][rng.integers(0, len(groups[j]), len(groups[j]))].mean()
+                            for j in pick])
+    return means
+
+
+def summarize_pairs(pairs: pd.DataFrame, table: pd.DataFrame, n_boot: int = 10000,
+                    seed: int = 0) -> pd.DataFrame:
+    """Per env and outcome, over the runs: runs better / worse / unchanged, the mean of
+    both methods' rates, the mean change and its two-level bootstrap interval."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for env, t in table.groupby("env", sort=False):
+        g = pairs[pairs["env"] == env]
+        for o in OUTCOMES:
+            sign = 1 if o == "success" else -1  # a better run: more success, fewer collisions
+            change = t[f"change_{o}"].to_numpy()
+            groups = [(v[f"other_{o}"] - v[f"base_{o}"]).to_numpy(dtype=float)
+                      for _, v in g.groupby("variant", sort=False)]
+            boots = _boot_mean_change(groups, rng, n_boot)
+            lo, hi = np.quantile(boots, [0.025, 0.975])
+            out.append({"env": env, "outcome": o, "runs": len(t),
+                        "better": int((sign * change > 0).sum()),
+                        "worse": int((sign * change < 0).sum()),
+                        "same": int((change == 0).sum()),
+                        "base_mean": t[f"base_{o}"].mean(), "other_mean": t[f"other_{o}"].mean(),
+                        "mean_change": change.mean(), "change_lo": lo, "change_hi": hi})
+    return pd.DataFrame(out)
+
+
+def _pts(x: float) -> str:
+    return f"{100 * x:+.1f}"
+
+
+def to_markdown(table: pd.DataFrame, summary: pd.DataFrame, base: str, other: str) -> str:
+    lines = [f"# {other} against {base}, paired on the same scenes\n",
+             f"| env | variant | n | {base} success % | {other} success % | change | "
+             f"fixed / broken | McNemar p | {base} collision % | {other} collision % | "
+             f"change | fixed / broken | McNemar p |",
+             "|" + "---|" * 13]
+    for _, r in table.iterrows():
+        cells = [r["env"], r["variant"], str(r["n"])]
+        for o in OUTCOMES:
+            cells += [f"{100 * r[f'base_{o}']:.1f}", f"{100 * r[f'other_{o}']:.1f}",
+                      _pts(r[f"change_{o}"]), f"{r[f'fixed_{o}']} / {r[f'broken_{o}']}",
+                      f"{r[f'p_{o}']:.3g}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Over runs (change: mean over runs, points, 95% two-level bootstrap "
+              "interval; better / worse / same: runs):", "",
+              f"| env | outcome | runs | better / worse / same | {base} mean % | "
+              f"{other} mean % | mean change [95%] |", "|" + "---|" * 7]
+    for _, s in summary.iterrows():
+        lines.append(f"| {s['env']} | {s['outcome']} | {s['runs']} | {s['better']} / "
+                     f"{s['worse']} / {s['same']} | {100 * s['base_mean']:.1f} | "
+                     f"{100 * s['other_mean']:.1f} | {_pts(s['mean_change'])} "
+                     f"[{_pts(s['change_lo'])}, {_pts(s['change_hi'])}] |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    ap = argparse.ArgumentParser(prog="python -m studies.paired", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("study_dir", metavar="STUDY_DIR", help="a study's output directory")
+    ap.add_argument("--base", required=True, help="the reference method (e.g. cac)")
+    ap.add_argument("--other", required=True, help="the method compared to it (e.g. cac+cert)")
+    ap.add_argument("--variant", default="",
+                    help="regular expression on variant names (default: every variant)")
+    ap.add_argument("--out", default=None,
+                    help="output directory (default STUDY_DIR/paired_<base>_vs_<other>)")
+    ap.add_argument("--boot", type=int, default=10000, help="bootstrap replicates")
+    ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    args = ap.parse_args(argv)
+    if args.boot < 100:
+        ap.error(f"--boot {args.boot}: use at least 100 replicates")
+    try:
+        pairs = load_pairs(args.study_dir, args.base, args.other, args.variant)
+    except PairedError as e:
+        sys.exit(f"studies.paired: {e}")
+    table = pair_table(pairs)
+    summary = summarize_pairs(pairs, table, args.boot, args.seed)
+    text = to_markdown(table, summary, args.base, args.other)
+    print(text, end="")
+    out = Path(args.out) if args.out else Path(args.study_dir) / (
+        f"paired_{args.base}_vs_{args.other}".replace("+", "_"))
+    out.mkdir(parents=True, exist_ok=True)
+    for name, df in (("paired.csv", table), ("paired_summary.csv", summary)):
+        with atomic_write(out / name) as f:
+            df.to_csv(f, index=False)
+    atomic_write_text(out / "paired.md", text)
+    print(f"wrote {out}/paired.csv, paired_summary.csv, paired.md")
+    return table, summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""studies.paired: two methods of a study compared scene by scene."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+from scipy.stats import binomtest
+
+from studies import paired
+
+ENV = "safenav/AUV2D-v0"
+
+
+def _write(tmp_path, outcomes: dict[tuple[str, str], list[str]]):
+    rows = []
+    for (method, variant), outs in outcomes.items():
+        rows += [{"env": ENV, "method": method, "variant": variant, "seed": 100 + i,
+                  "repeat": 0, "outcome": o} for i, o in enumerate(outs)]
+    pd.DataFrame(rows).to_csv(tmp_path / "episodes.csv", index=False)
+    return tmp_path
+
+
+S, C, T = "success", "collision", "timeout"
+
+
+def test_discordant_scenes_and_mcnemar(tmp_path):
+    d = _write(tmp_path, {
+        ("cac", "seed 1"): [S, C, C, C, T, S, S, S],
+        ("cac+cert", "seed 1"): [S, S, T, C, S, C, S, S],
+        ("cac", "seed 2"): [S, S, S, S],
+        ("cac+cert", "seed 2"): [S, S, S, S],
+    })
+    pairs = paired.load_pairs(d, "cac", "cac+cert")
+    table = paired.pair_table(pairs).set_index("variant")
+    r = table.loc["seed 1"]
+    assert r["n"] == 8
+    assert r["base_collision"] == 3 / 8 and r["other_collision"] == 2 / 8
+    # Collision: scenes 1 and 2 fixed (no collision any more), scene 5 broken.
+    assert (r["fixed_collision"], r["broken_collision"]) == (2, 1)
+    assert r["p_collision"] == pytest.approx(binomtest(2, 3, 0.5).pvalue)
+    # Success: scenes 1 and 4 fixed, scene 5 broken.
+    assert (r["fixed_success"], r["broken_success"]) == (2, 1)
+    assert r["change_success"] == pytest.approx(1 / 8)
+    assert table.loc["seed 2", "p_collision"] == 1.0
+    summary = paired.summarize_pairs(pairs, paired.pair_table(pairs), n_boot=500).set_index(
+        "outcome")
+    coll = summary.loc["collision"]
+    assert (coll["better"], coll["worse"], coll["same"]) == (1, 0, 1)
+    assert coll["mean_change"] == pytest.approx((-1 / 8 + 0) / 2)
+    assert coll["change_lo"] <= coll["mean_change"] <= coll["change_hi"]
+    text = paired.to_markdown(paired.pair_table(pairs), paired.summarize_pairs(
+        pairs, paired.pair_table(pairs), n_boot=200), "cac", "cac+cert")
+    assert "| safenav/AUV2D-v0 | seed 1 | 8 | 50.0 | 62.5 | +12.5 | 2 / 1 |" in text
+
+
+def test_only_scenes_both_methods_ran_are_paired_and_the_variant_filter_applies(tmp_path):
+    d = _write(tmp_path, {("cac", "seed 1"): [S, C, S], ("cac+cert", "seed 1"): [S, S],
+                          ("cac", "other"): [C], ("cac+cert", "other"): [S]})
+    pairs = paired.load_pairs(d, "cac", "cac+cert", variant=r"^seed \d+$")
+    assert len(pairs) == 2 and set(pairs["variant"]) == {"seed 1"}
+
+
+def test_bad_input_says_what_to_pass(tmp_path):
+    with pytest.raises(paired.PairedError, match=r"holding episodes\.csv"):
+        paired.load_pairs(tmp_path, "cac", "cac+cert")
+    d = _write(tmp_path, {("cac", "seed 1"): [S]})
+    with pytest.raises(paired.PairedError, match=r"no rows of method 'cac\+cert'; its methods"):
+        paired.load_pairs(d, "cac", "cac+cert")
+    with pytest.raises(paired.PairedError, match="name two methods"):
+        paired.load_pairs(d, "cac", "cac")
+    with pytest.raises(paired.PairedError, match="not a regular expression"):
+        paired.load_pairs(d, "cac", "cac+cert", variant="(")
+    d = _write(tmp_path, {("cac", "a"): [S], ("cac+cert", "b"): [S]})
+    with pytest.raises(paired.PairedError, match="evaluated by both"):
+        paired.load_pairs(d, "cac", "cac+cert")
+
+
+def test_main_writes_its_files(tmp_path, capsys):
+    d = _write(tmp_path, {("cac", "seed 1"): [S, C], ("cac+cert", "seed 1"): [S, S]})
+    paired.main([str(d), "--base", "cac", "--other", "cac+cert", "--boot", "200"])
+    out = d / "paired_cac_vs_cac_cert"
+    assert {p.name for p in out.iterdir()} == {"paired.csv", "paired_summary.csv", "paired.md"}
+    assert "cac+cert against cac" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match=r"studies\.paired: .*no rows of method 'x'"):
+        paired.main([str(d), "--base", "cac", "--other", "x"])
