@@ -16,12 +16,15 @@ the certificate ``c(s) = (1 - gamma) V1(s)``) and ``a0 = tanh(mu(s))``::
     c(s, a0) >= threshold  ->  a0                       (passthrough)
     otherwise              ->  argmax_{a in {a0, a_1..a_N}} c(s, a),   a_j ~ pi(.|s)
 
-``Q1(s, a)`` is the safety value of taking ``a`` and following ``pi`` after it, so picking
-the largest is one step of policy improvement on the safety reward ``r1``: with an exact
-critic, the filtered policy's safety value is at least ``pi``'s. The candidates are drawn
-from ``pi`` itself because the critic was fitted on ``pi``'s actions: actions far from them
-(a grid over the action box, say) are extrapolation. What the sensors cannot see the
-critic cannot know: the filter acts on the observation only.
+``Q1(s, a)`` is the safety value of taking ``a`` and following ``pi`` after it, so where the
+filter acts it takes a greedy step on the safety value: by the critic, the chosen action is
+at least as safe as ``a0``, and (with enough samples) as a typical action of ``pi``. It is
+not a guarantee: policy improvement would need ``Q1(s, a) >= V1(s)`` at every state, and
+the mean action passes unchecked against ``V1`` wherever ``c(s, a0) >= threshold``; the
+critic is a fit. The candidates are drawn from ``pi`` itself because the critic was fitted
+on ``pi``'s actions: actions far from them (a grid over the action box, say) are
+extrapolation. What the sensors cannot see the critic cannot know: the filter acts on the
+observation only.
 """
 
 from __future__ import annotations
