@@ -53,7 +53,7 @@ __all__ = [
 METHOD_COLORS = {
     "nominal": "#7f7f7f", "cbf_qp": "#1f77b4", "mpc_cbf": "#17becf", "cac": "#d62728",
     "cac+shield": "#9467bd", "safety_only": "#2ca02c", "goal_only": "#ff7f0e",
-    "balanced": "#8c564b", "unrestricted": "#e377c2",
+    "balanced": "#8c564b", "unrestricted": "#e377c2", "cac+cert": "#bcbd22",
 }
 
 
