@@ -4,8 +4,8 @@
                               [--train-missing] [--backend local|ray] [--workers N] [--out DIR]
 
 Runs the study in ``--config`` (default ``studies/configs/compare.toml``: Nav2D and AUV2D;
-``nominal, cbf_qp, mpc_cbf, cac, cac+shield, safety_only, goal_only, balanced,
-unrestricted``) through :mod:`studies.runner` (resumable; ``--fresh`` starts over), then
+``nominal, cbf_qp, mpc_cbf, cac, cac+shield, cac+cert, safety_only, goal_only,
+balanced, unrestricted``) through :mod:`studies.runner` (resumable; ``--fresh`` starts over), then
 writes into ``--out`` (default ``results/compare/``):
 
 - ``episodes.csv`` — one row per episode; ``table.csv`` — every statistic with its
