@@ -4,6 +4,8 @@
 - :mod:`learners.config` — :class:`TrainConfig` (the five methods are configurations);
 - :mod:`learners.trainer` — the SAC core, Stage 1, Stage 2, collection, logging;
 - :mod:`learners.checkpoint` — ``checkpoint.pt``, ``policy.npz``, the safety critic;
+- :mod:`learners.deploy` — the stochastic actor and the certificate filter (the actor's
+  mean action filtered by its own safety critic) as numpy controllers;
 - ``python -m learners.train`` / :func:`train` — the entry point.
 
 Note: ``learners.train`` is the function; the command-line module is run with ``-m``.
