@@ -10,9 +10,11 @@ reports both methods' success and collision rates, the change (``other - base``,
 and for each outcome the discordant scenes (``fixed``: the base failed the outcome's test
 and the other passed; ``broken``: the reverse; for collision, "passed" means no collision)
 with the two-sided exact McNemar test (a binomial test of ``fixed`` out of ``fixed +
-broken`` at 1/2). Over the runs: how many improve, how many get worse, and the mean change
-with a two-level percentile bootstrap interval (resample the runs, then each chosen run's
-paired scenes), so the spread between training runs widens it as much as the scenes do.
+broken`` at 1/2). Over the variants: how many improve, how many get worse, and the mean
+change with a two-level percentile bootstrap interval (resample the variants, then each
+chosen variant's paired scenes), so when the variants are training runs the spread
+between runs widens it as much as the scenes do. (When they are settings of one policy,
+e.g. ``auv_cert_shift.toml``'s currents, the interval is over those settings.)
 
 Writes ``paired.csv`` (one row per run), ``paired_summary.csv`` and ``paired.md`` to
 ``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>``).
@@ -157,9 +159,9 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame, base: str, other: st
                       _pts(r[f"change_{o}"]), f"{r[f'fixed_{o}']} / {r[f'broken_{o}']}",
                       f"{r[f'p_{o}']:.3g}"]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Over runs (change: mean over runs, points, 95% two-level bootstrap "
-              "interval; better / worse / same: runs):", "",
-              f"| env | outcome | runs | better / worse / same | {base} mean % | "
+    lines += ["", "Over the variants (change: mean over variants, points, 95% two-level "
+              "bootstrap interval; better / worse / same: variants):", "",
+              f"| env | outcome | variants | better / worse / same | {base} mean % | "
               f"{other} mean % | mean change [95%] |", "|" + "---|" * 7]
     for _, s in summary.iterrows():
         lines.append(f"| {s['env']} | {s['outcome']} | {s['runs']} | {s['better']} / "
