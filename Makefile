@@ -138,6 +138,8 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/auv_cert_more
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_shift.toml --workers 2
 	$(VPY) -m studies.paired results/auv_cert_shift --base cac --other cac+cert
+	$(VPY) -m studies.ablations --config studies/configs/cert_risky_starts.toml --workers 2
+	$(VPY) -m studies.paired results/cert_risky_starts --base cac --other cac+cert
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
