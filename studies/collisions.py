@@ -24,7 +24,9 @@ contact:
 It writes ``collisions.csv`` (one row per collision) and ``collisions.md`` (per env, method
 and variant: collisions, the share moving backwards, the share with the contact outside the
 field of view, the share of the backwards contacts driven backwards through the water
-(AUV), the median impact speed and time) beside the study's files. Only the
+(AUV), the median impact speed and time; with several variants, also pooled per env and
+method: collisions, blind reverses and the rest) beside the study's files. ``--no-replay``
+summarises an existing ``collisions.csv`` again. Only the
 collision episodes are replayed, so the anatomy covers the study's whole episode set at a
 fraction of its cost.
 """
@@ -188,17 +190,42 @@ def summarize_anatomy(df: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
     return n.to_frame().join(summary, how="inner").reset_index()
 
 
+def pool_anatomy(df: pd.DataFrame) -> pd.DataFrame:
+    """Per (env, method), over all its variants (e.g. the training runs of a study): the
+    variants with a collision, the collisions, and how many of them were blind reverses
+    (moving backwards, the contact outside the field of view) and how many were not."""
+    hit = df[df["outcome"] == "collision"]
+    blind = (hit["speed"] < 0) & hit["outside_fov"].astype(bool)
+    g = blind.groupby([hit["env"], hit["method"]], sort=False)
+    out = pd.DataFrame({"variants_hit": hit.groupby(["env", "method"], sort=False)["variant"]
+                        .nunique(), "collisions": g.size(), "blind_reverses": g.sum()})
+    out["other"] = out["collisions"] - out["blind_reverses"]
+    return out.reset_index()
+
+
 def main(argv: list[str] | None = None) -> pd.DataFrame:
     ap = argparse.ArgumentParser(prog="python -m studies.collisions",
                                  description=__doc__.splitlines()[0])
     ap.add_argument("results", type=Path, help="a study's results folder")
     ap.add_argument("--methods", default=None, help="comma-separated subset")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--no-replay", action="store_true",
+                    help="summarise the folder's existing collisions.csv again instead of "
+                         "replaying the collisions")
     args = ap.parse_args(argv)
     methods = args.methods.split(",") if args.methods else None
-    df = collision_anatomy(args.results, methods, args.workers)
-    with atomic_write(args.results / "collisions.csv") as f:
-        df.to_csv(f, index=False)
+    if args.no_replay:
+        path = args.results / "collisions.csv"
+        if not path.is_file():
+            ap.exit(2, f"studies.collisions: {path} does not exist; run without --no-replay "
+                       f"first\n")
+        df = pd.read_csv(path)
+        if methods:
+            df = df[df["method"].isin(methods)]
+    else:
+        df = collision_anatomy(args.results, methods, args.workers)
+        with atomic_write(args.results / "collisions.csv") as f:
+            df.to_csv(f, index=False)
     episodes = pd.read_csv(args.results / "episodes.csv")
     if methods:
         episodes = episodes[episodes["method"].isin(methods)]
@@ -211,9 +238,13 @@ def main(argv: list[str] | None = None) -> pd.DataFrame:
     shown["median_speed"] = shown["median_speed"].map(lambda v: f"{v:+.2f} m/s")
     shown["median_step"] = shown["median_step"].map(lambda v: f"{v:.0f}")
     text = to_markdown(shown)
+    if df["variant"].nunique() > 1:
+        text += ("\n\nPooled over the variants (blind reverse: moving backwards, the contact "
+                 "outside the field of view):\n\n" + to_markdown(pool_anatomy(df)))
     atomic_write_text(args.results / "collisions.md", text + "\n")
     print(text)
-    print(f"wrote {args.results / 'collisions.csv'} and {args.results / 'collisions.md'}")
+    wrote = "" if args.no_replay else f"{args.results / 'collisions.csv'} and "
+    print(f"wrote {wrote}{args.results / 'collisions.md'}")
     return summary
 
 

@@ -67,7 +67,31 @@ def test_collisions_replays_every_collision_of_a_study(tmp_path):
     assert summary.backwards_through_water.isna().all()
     assert int(summary.collisions.iloc[0]) == n_hit and int(summary.episodes.iloc[0]) == 6
     assert (out / "collisions.md").read_text().startswith("| env |")
+    before = (out / "collisions.md").read_text()
+    again = collisions.main([str(out), "--no-replay"])
+    pd.testing.assert_frame_equal(again, summary)
+    assert (out / "collisions.md").read_text() == before
     with pytest.raises(ValueError, match=r"methods \['cac'\] are not in"):
         collisions.collision_anatomy(out, ["cac"])
     with pytest.raises(FileNotFoundError, match="point at the folder a study wrote"):
         collisions.collision_anatomy(tmp_path)
+
+
+def test_pooled_anatomy_counts_blind_reverses_over_variants():
+    df = pd.DataFrame({
+        "env": ["E"] * 5, "method": ["m", "m", "m", "m", "k"],
+        "variant": ["seed 1", "seed 1", "seed 2", "seed 2", "seed 1"],
+        "outcome": ["collision"] * 5,
+        "speed": [-0.5, 0.3, -0.2, -0.1, -1.0],
+        "outside_fov": [True, True, False, True, True],
+    })
+    pooled = collisions.pool_anatomy(df).set_index("method")
+    assert pooled.loc["m", "variants_hit"] == 2 and pooled.loc["m", "collisions"] == 4
+    # Blind: backwards and outside the view (rows 0 and 3); row 2 is backwards in view.
+    assert (pooled.loc["m", "blind_reverses"], pooled.loc["m", "other"]) == (2, 2)
+    assert (pooled.loc["k", "blind_reverses"], pooled.loc["k", "other"]) == (1, 0)
+
+
+def test_no_replay_needs_an_earlier_replay(tmp_path):
+    with pytest.raises(SystemExit, match="2"):
+        collisions.main([str(tmp_path), "--no-replay"])
