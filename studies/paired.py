@@ -10,13 +10,15 @@ reports both methods' success and collision rates, the change (``other - base``,
 and for each outcome the discordant scenes (``fixed``: the base failed the outcome's test
 and the other passed; ``broken``: the reverse; for collision, "passed" means no collision)
 with the two-sided exact McNemar test (a binomial test of ``fixed`` out of ``fixed +
-broken`` at 1/2). Over the variants: how many improve, how many get worse, and the mean
-change with a two-level percentile bootstrap interval (resample the variants, then each
-chosen variant's paired scenes), so when the variants are training runs the spread
-between runs widens it as much as the scenes do. (When they are settings of one policy,
+broken`` at 1/2), and the share of the other method's steps at which it intervened
+(a filter changing the action; from the rows' ``interventions`` and ``steps``). Over the
+variants: how many improve, how many get worse, and the mean change with a two-level
+percentile bootstrap interval (resample the variants, then each chosen variant's paired
+scenes), so when the variants are training runs the spread between runs widens it as
+much as the scenes do. (When they are settings of one policy,
 e.g. ``auv_cert_shift.toml``'s currents, the interval is over those settings.)
 
-Writes ``paired.csv`` (one row per run), ``paired_summary.csv`` and ``paired.md`` to
+Writes ``paired.csv`` (one row per variant), ``paired_summary.csv`` and ``paired.md`` to
 ``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>``).
 """
 
@@ -75,6 +77,9 @@ def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFr
         if r.duplicated(KEY).any():
             raise PairedError(f"{path}: method {m!r} has a scene twice in one variant")
         cols = {f"{side}_{o}": (r["outcome"] == o).astype(int) for o in OUTCOMES}
+        for c in ("steps", "interventions"):
+            if c in r:
+                cols[f"{side}_{c}"] = r[c]
         sides.append(pd.concat([r[KEY], pd.DataFrame(cols, index=r.index)], axis=1))
     pairs = sides[0].merge(sides[1], on=KEY, how="inner")
     if pairs.empty:
@@ -94,6 +99,9 @@ def pair_table(pairs: pd.DataFrame) -> pd.DataFrame:
     out = []
     for (env, var), g in pairs.groupby(["env", "variant"], sort=False):
         row = {"env": env, "variant": var, "n": len(g)}
+        if {"other_steps", "other_interventions"} <= set(g.columns):
+            # Share of the other method's steps where its filter changed the action.
+            row["other_intervened"] = g["other_interventions"].sum() / g["other_steps"].sum()
         for o in OUTCOMES:
             b, t = g[f"base_{o}"].to_numpy(), g[f"other_{o}"].to_numpy()
             good_b, good_t = (b, t) if o == "success" else (1 - b, 1 - t)
@@ -150,14 +158,16 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame, base: str, other: st
     lines = [f"# {other} against {base}, paired on the same scenes\n",
              f"| env | variant | n | {base} success % | {other} success % | change | "
              f"fixed / broken | McNemar p | {base} collision % | {other} collision % | "
-             f"change | fixed / broken | McNemar p |",
-             "|" + "---|" * 13]
+             f"change | fixed / broken | McNemar p | {other} steps intervened % |",
+             "|" + "---|" * 14]
     for _, r in table.iterrows():
         cells = [r["env"], r["variant"], str(r["n"])]
         for o in OUTCOMES:
             cells += [f"{100 * r[f'base_{o}']:.1f}", f"{100 * r[f'other_{o}']:.1f}",
                       _pts(r[f"change_{o}"]), f"{r[f'fixed_{o}']} / {r[f'broken_{o}']}",
                       f"{r[f'p_{o}']:.3g}"]
+        share = r.get("other_intervened", float("nan"))
+        cells.append("n/a" if pd.isna(share) else f"{100 * share:.1f}")
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Over the variants (change: mean over variants, points, 95% two-level "
               "bootstrap interval; better / worse / same: variants):", "",

@@ -51,6 +51,19 @@ def test_discordant_scenes_and_mcnemar(tmp_path):
     text = paired.to_markdown(paired.pair_table(pairs), paired.summarize_pairs(
         pairs, paired.pair_table(pairs), n_boot=200), "cac", "cac+cert")
     assert "| safenav/AUV2D-v0 | seed 1 | 8 | 50.0 | 62.5 | +12.5 | 2 / 1 |" in text
+    assert text.splitlines()[4].endswith("| n/a |")  # rows without interventions / steps
+
+
+def test_intervened_share_of_the_other_methods_steps(tmp_path):
+    rows = [{"env": ENV, "method": m, "variant": "seed 1", "seed": i, "repeat": 0,
+             "outcome": S, "steps": 10 * (i + 1), "interventions": iv}
+            for m, ivs in (("cac", (0, 0)), ("cac+cert", (3, 6))) for i, iv in enumerate(ivs)]
+    pd.DataFrame(rows).to_csv(tmp_path / "episodes.csv", index=False)
+    table = paired.pair_table(paired.load_pairs(tmp_path, "cac", "cac+cert"))
+    assert table.loc[0, "other_intervened"] == pytest.approx(9 / 30)
+    text = paired.to_markdown(table, paired.summarize_pairs(
+        paired.load_pairs(tmp_path, "cac", "cac+cert"), table, n_boot=200), "cac", "cac+cert")
+    assert text.splitlines()[4].endswith("| 30.0 |")
 
 
 def test_only_scenes_both_methods_ran_are_paired_and_the_variant_filter_applies(tmp_path):
