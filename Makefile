@@ -140,6 +140,7 @@ results: $(STAMP)
 	$(VPY) -m studies.paired results/auv_cert_shift --base cac --other cac+cert
 	$(VPY) -m studies.ablations --config studies/configs/cert_risky_starts.toml --workers 2
 	$(VPY) -m studies.paired results/cert_risky_starts --base cac --other cac+cert
+	$(VPY) -m studies.collisions results/cert_risky_starts
 	$(VPY) -m studies.ablations --config studies/configs/cert_baselines.toml --workers 2
 	for m in goal_only balanced unrestricted; do $(VPY) -m studies.paired results/cert_baselines --base $$m --other $$m+cert; done
 	$(VPY) -m studies.ablations --config studies/configs/cert_baselines_cartpole.toml --workers 2

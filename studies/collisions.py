@@ -103,6 +103,18 @@ def _study(out: Path):
                                skip_unavailable=True, check_build=False)
 
 
+def _has_obstacles(env_id: str) -> bool:
+    """Whether ``env_id``'s episodes take place in a scene of obstacles (navigation)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    try:
+        env.reset(seed=0)
+        return getattr(env.unwrapped.scene, "obstacles", None) is not None
+    finally:
+        env.close()
+
+
 def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers: int = 2,
                       log=print) -> pd.DataFrame:
     """Replay and measure every collision of the study in ``out``; return one row each."""
@@ -131,15 +143,17 @@ def collision_anatomy(out: str | Path, methods: list[str] | None = None, workers
         log(f"skipped the collisions of {names}: their rows come from another configuration "
             f"or checkpoint than the one this study now resolves to (rerun the study)")
     hits = hits[hits["run_hash"].isin(runs)]
+    not_nav = sorted(e for e in hits["env"].unique() if not _has_obstacles(e))
+    if not_nav:
+        log(f"skipped the collisions on {not_nav}: no scene of obstacles to have hit "
+            f"(collision anatomy needs a navigation environment)")
+        hits = hits[~hits["env"].isin(not_nav)]
     tasks = [(runs[h].to_dict(), int(s), int(k), True)
              for h, s, k in zip(hits["run_hash"], hits["seed"], hits["repeat"], strict=True)]
     env_facts: dict[str, tuple[float, float, int | None]] = {}
     records = []
     for rec, traj in execute(tasks, "local", workers):
         env_id = rec["env"]
-        if "obstacles" not in traj:
-            raise ValueError(f"{env_id} has no scene of obstacles: collision anatomy needs a "
-                             f"navigation environment")
         if env_id not in env_facts:
             env = gym.make(env_id)
             base = env.unwrapped
