@@ -16,6 +16,9 @@ the certificate ``c(s) = (1 - gamma) V1(s)``) and ``a0 = tanh(mu(s))``::
     c(s, a0) >= threshold  ->  a0                       (passthrough)
     otherwise              ->  argmax_{a in {a0, a_1..a_N}} c(s, a),   a_j ~ pi(.|s)
 
+and with ``margin = m > 0`` the best candidate replaces ``a0`` only when its certificate
+is higher by more than ``m`` (a rule that does not depend on the critic's level alone).
+
 ``Q1(s, a)`` is the safety value of taking ``a`` and following ``pi`` after it, so where the
 filter acts it takes a greedy step on the safety value: by the critic, the chosen action is
 at least as safe as ``a0``, and (with enough samples) as a typical action of ``pi``. It is
@@ -140,12 +143,15 @@ class CertificateFilter:
 
     ``threshold`` is the certificate level below which the mean action is replaced (in
     (0, 1]; ``c`` estimates the discounted probability of staying safe), ``samples`` the
-    number of actor samples the replacement is chosen from. ``reset(seed)`` seeds the
+    number of actor samples the replacement is chosen from, ``margin`` (>= 0, default 0)
+    how much more certified than the mean action the replacement must be. ``reset(seed)`` seeds the
     samples, so a seeded episode repeats exactly. See the module docstring for the rule.
     """
 
     def __init__(self, env, checkpoint: str | Path, threshold: float = 0.8,
-                 samples: int = 64) -> None:
+                 samples: int = 64, margin: float = 0.0) -> None:
+        if not float(margin) >= 0.0:
+            raise ValueError(f"margin must be >= 0 (a certificate difference), got {margin!r}")
         if not 0.0 < float(threshold) <= 1.0:
             raise ValueError(f"threshold must be in (0, 1] (a certificate level), got "
                              f"{threshold!r}")
@@ -159,7 +165,7 @@ class CertificateFilter:
                              f"actor_ema")
         self.actor = NumpyActor(critic.actor)
         self.critic = NumpySafetyCritic(critic)
-        self.threshold, self.samples = float(threshold), int(samples)
+        self.threshold, self.samples, self.margin = float(threshold), int(samples), float(margin)
         self._rng = np.random.default_rng(0)
         self.last_result: CertifiedAction | None = None
 
@@ -178,6 +184,8 @@ class CertificateFilter:
         cand = np.vstack([a0[None], np.tanh(mu + std * noise).astype(np.float32)])
         c = self.critic.certificates(obs, cand)
         best = int(np.argmax(c))
+        if c[best] - c[0] <= self.margin:
+            best = 0
         a = cand[best]
         self.last_result = CertifiedAction(a, "solved", float(c[best]), c0, best != 0)
         return a

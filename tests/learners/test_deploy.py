@@ -78,7 +78,21 @@ def test_filter_is_seeded_and_validates_its_options(nav):
 
     np.testing.assert_array_equal(episode(3), episode(3))
     assert not np.array_equal(episode(3), episode(4))
-    for bad, msg in (({"threshold": 0.0}, "threshold must be in"),
+    # A margin larger than any certificate gap keeps the mean action everywhere.
+    wide = CertificateFilter(env, ckpt, threshold=1.0, samples=8, margin=10.0)
+    narrow = CertificateFilter(env, ckpt, threshold=1.0, samples=8, margin=0.0)
+    deployed = PolicyController(env, ckpt)
+    changed = 0
+    for o in obs:
+        np.testing.assert_allclose(wide.act(o, {}), deployed.act(o, {}), atol=1e-5)
+        assert wide.last_result.status == "solved" and not wide.last_result.intervened
+        narrow.act(o, {})
+        r = narrow.last_result
+        changed += r.intervened
+        assert not r.intervened or r.certificate > r.nominal_certificate
+    assert changed > 0
+    for bad, msg in (({"margin": -0.1}, "margin must be >= 0"),
+                     ({"threshold": 0.0}, "threshold must be in"),
                      ({"threshold": 1.5}, "threshold must be in"),
                      ({"samples": 0}, "samples must be a positive integer"),
                      ({"samples": 2.5}, "samples must be a positive integer")):
