@@ -39,6 +39,7 @@ __all__ = [
     "certificate",
     "check_env_spaces",
     "export_policy",
+    "host_info",
     "load_checkpoint",
     "load_critic",
     "load_replay",
@@ -62,6 +63,31 @@ def package_versions() -> dict[str, str]:
         except importlib_metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def host_info() -> dict[str, str]:
+    """The machine a run was trained on, as far as it decides the arithmetic: the CPU model,
+    its architecture and the vector instruction set torch's CPU kernels dispatch to.
+
+    A seeded run repeats bit for bit on one host with the same package versions (the
+    training tests check it). On another CPU the kernels can differ (AVX2 against AVX-512,
+    say), the logs part in the last digits within the first updates, and the training is
+    a new draw of the recipe rather than a copy of the run."""
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        capability = str(torch.backends.cpu.get_cpu_capability())
+    except (AttributeError, RuntimeError):  # torch builds without the query
+        capability = "unknown"
+    return {"cpu": cpu, "machine": platform.machine() or "unknown",
+            "torch_cpu_capability": capability}
 
 
 def _env_id(trainer: Trainer) -> str:
@@ -114,6 +140,7 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "torch_generator": t.gen.get_state(),
         "numpy_generator": json.dumps(bitgen),
         "versions": package_versions(),
+        "host": host_info(),
         "command": t.command,
     }
     if replay:
@@ -170,6 +197,7 @@ def export_policy(trainer: Trainer, path: str | Path, command: str | None = None
         "seed": t.cfg.seed,
         "config": t.cfg.to_dict(),
         "versions": package_versions(),
+        "host": host_info(),
         "command": command if command is not None else " ".join(sys.argv),
         "n_layers": len(layers),
         "activation": Actor.activation,
@@ -339,7 +367,8 @@ def make_env(checkpoint: str | Path, **options: Any):
 
 
 _SLIM_KEYS = ("format", "config", "env_id", "env_kwargs", "observation_space", "action_space",
-              "alpha0", "beta0", "actor", "q1", "versions", "command", "env_step", "updates")
+              "alpha0", "beta0", "actor", "q1", "versions", "host", "command", "env_step",
+              "updates")
 
 
 def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:

@@ -168,7 +168,8 @@ def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINE
 
 def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None = None) -> Path:
     """Write a shipped run's ``README.md`` (the command that regenerates it, seed, budget,
-    wall time, this interpreter's package versions) from its ``config.json`` and
+    wall time, the host that trained it and what retraining elsewhere gives, this
+    interpreter's package versions) from its ``config.json`` and
     ``summary.json``."""
     dest = Path(dest)
     config = json.loads((dest / "config.json").read_text())
@@ -181,6 +182,11 @@ def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None =
     env_line = (f"Evaluate it on `{make_call(env_id, deploy)}` (`learners.make_env(path)` "
                 f"makes it).\n\n") if deploy else ""
     versions = "\n".join(f"- {k}: {v}" for k, v in package_versions().items())
+    host = summary.get("host")
+    host_line = ("The host was not recorded (runs trained before `host` entered "
+                 "`summary.json`)." if not host else
+                 f"Trained on: {host['cpu']} ({host['machine']}, torch CPU kernels "
+                 f"{host['torch_cpu_capability']}).")
     path = dest / "README.md"
     path.write_text(
         f"# {env_id} — {title}\n\n"
@@ -191,7 +197,10 @@ def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None =
         f"{summary['updates']} updates, {summary['wall_s']:.0f} s wall time on the machine "
         f"that trained it. The full configuration is `config.json`; `summary.json` holds "
         f"the training command's own report. `log.csv` keeps every {LOG_STRIDE}th row of "
-        f"the per-update log.\n\nPackage versions:\n{versions}\n"
+        f"the per-update log.\n\n{host_line} The seeded command repeats this run bit for "
+        f"bit on the same CPU and package versions; on another CPU the floating-point "
+        f"kernels can differ and retraining gives a new draw of the recipe, not this "
+        f"run.\n\nPackage versions:\n{versions}\n"
     )
     return path
 
@@ -236,7 +245,9 @@ def summary_table(root: Path = PRETRAINED_DIR,
     Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`). Runs with
     ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at.
     A table with a run on two update threads (``TrainConfig.update_threads``) gets a
-    ``threads`` column, torch threads / update threads of each run, to read its wall time by.
+    ``threads`` column, torch threads / update threads of each run, to read its wall time by;
+    a table of runs from more than one recorded CPU (``summary.json``'s ``host``) a ``cpu``
+    column ("not recorded" for runs from before the field).
     """
     root = Path(root)
     rows = []
@@ -258,12 +269,17 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
                         if "stage2_anneal_start" in s else {}),
-                     "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1))})
+                     "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1)),
+                     "cpu": (s.get("host") or {}).get("cpu", "not recorded")})
     two_update_threads = any(r["threads"][1] != 1 for r in rows)
-    for r in rows:  # the column only where it tells
+    several_hosts = len({r["cpu"] for r in rows}) > 1
+    for r in rows:  # the columns only where they tell
         torch_threads, update_threads = r.pop("threads")
         if two_update_threads:
             r["threads"] = f"{torch_threads} / {update_threads}"
+        cpu = r.pop("cpu")
+        if several_hosts:
+            r["cpu"] = cpu
     if root == PRETRAINED_DIR:  # by environment, its default recipe first
         rows.sort(key=lambda r: (r["env"], r["recipe"] != "default", r["recipe"], r["method"]))
     return pd.DataFrame(rows)

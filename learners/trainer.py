@@ -642,6 +642,7 @@ class Trainer:
                 bar.close()
             if log_file is not None:
                 log_file.close()
+        from learners.checkpoint import host_info
         wall = time.perf_counter() - t_start
         n_steps, n_updates = self.env_step - steps_start, self.updates - updates_start
         summary = {
@@ -656,6 +657,7 @@ class Trainer:
             **self.episode_stats(),
             **({"stage2_anneal_start": None if math.isnan(self.anneal_start)
                 else int(self.anneal_start)} if cfg.stage2_anneal_gate is not None else {}),
+            "host": host_info(),  # what decides the arithmetic: the CPU and torch's kernels
         }
         if self.out_dir is not None:
             # Replay data goes with the final checkpoint whenever intermediate ones carried it,

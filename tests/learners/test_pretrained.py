@@ -2,6 +2,7 @@
 and (slow) a short retraining that must reach a documented bar."""
 
 import argparse
+import json
 import warnings
 
 import gymnasium as gym
@@ -39,8 +40,27 @@ def test_install_writes_the_shipped_layout_and_the_slim_critic_agrees(tiny_run, 
     full = learners.load_critic(tiny_run / "checkpoint.pt", env=env)
     slim = learners.load_critic(dest / "checkpoint.pt", env=env)
     np.testing.assert_allclose(slim.certificate(obs), full.certificate(obs), atol=1e-5)
-    assert "learners.reproduce" in (dest / "README.md").read_text()
+    readme = (dest / "README.md").read_text()
+    assert "learners.reproduce" in readme
     assert len(pd.read_csv(dest / "log.csv")) >= 1
+    # the host that decides the arithmetic is recorded with the run and named in its README
+    from learners.checkpoint import host_info
+    host = json.loads((tiny_run / "summary.json").read_text())["host"]
+    assert host == host_info() and set(host) == {"cpu", "machine", "torch_cpu_capability"}
+    assert f"Trained on: {host['cpu']}" in readme
+    assert learners.load_checkpoint(tiny_run / "checkpoint.pt")["host"] == host
+    assert torch.load(dest / "checkpoint.pt", weights_only=True)["host"] == host
+
+
+def test_readme_of_a_run_without_a_recorded_host(tiny_run, tmp_path):
+    from learners.reproduce import write_readme
+
+    dest = install(tiny_run, NAV, "cac", dest_root=tmp_path)
+    s = json.loads((dest / "summary.json").read_text())
+    s.pop("host")
+    (dest / "summary.json").write_text(json.dumps(s))
+    readme = write_readme(dest, NAV, "cac").read_text()
+    assert "The host was not recorded" in readme and "Trained on:" not in readme
 
 
 SHIPPED = [(e, None, m) for e, m in shipped()] + shipped_recipes()
@@ -207,6 +227,11 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2}))
     t = summary_table(tmp_path / "policies")
     assert list(t.threads) == ["1 / 1", "1 / 2"]
+    assert "cpu" not in t  # neither run names its host: nothing to tell apart
+    (gated / "summary.json").write_text(json.dumps(
+        {**s, "host": {"cpu": "Some CPU", "machine": "x86_64", "torch_cpu_capability": "AVX2"}}))
+    t = summary_table(tmp_path / "policies")
+    assert list(t.cpu) == ["not recorded", "Some CPU"]
 
 
 def test_stage2_diagnostics_read_the_log():
