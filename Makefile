@@ -144,6 +144,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/cert_baselines.toml --workers 2
 	for m in goal_only balanced unrestricted; do $(VPY) -m studies.paired results/cert_baselines --base $$m --other $$m+cert; done
 	$(VPY) -m studies.ablations --config studies/configs/cert_baselines_cartpole.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/cert_margin_tune.toml --workers 2
 	$(VPY) -m studies.cartpole
 	$(VPY) -m studies.calibration
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
