@@ -127,6 +127,7 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "rms_t": t.rms_t,
         "cert_ema": t.cert_ema,
         "cert_ref": t.cert_ref,
+        "collision_ref": t.collision_ref,
         "anneal_start": t.anneal_start,
         "env_step": t.env_step,
         "updates": t.updates,

@@ -111,6 +111,15 @@ class TrainConfig:
     unrestricted task step) instead of Eq. (3). None (the default) is the paper's Eq. (3)."""
     cert_ema_updates: int = 500
     """Time constant, in updates, of the running mean ``c_pi`` of ``cert_tolerance``."""
+    collision_guard: float | None = None
+    """Stage 2 (cac): a guard on what the training episodes show, beside the certificate's.
+
+    While the collision rate of the last ``log_window`` training episodes exceeds its value
+    at the end of Stage 1 by more than ``collision_guard``, the actor step ascends J1 alone,
+    as ``cert_tolerance``'s recovery step does (the two guards share the step and the
+    ``recovery`` column). The certificate guard watches the critic's estimate; this one
+    watches the outcome the certificate is meant to bound, so it acts when the critic misses
+    a rise in collisions. None (the default) is off."""
     cert_tail: float | None = None
     """Guard statistic: None (batch mean) or q in (0, 1) (mean of the lowest share q).
 
@@ -265,6 +274,12 @@ class TrainConfig:
                 0.0 <= self.cert_tolerance < 1.0 and self.method == "cac"):
             fail("cert_tolerance", "must be None or in [0, 1), and applies to method 'cac' "
                  "(the certificate lies in (0, 1])")
+        if self.collision_guard is not None and not (
+                isinstance(self.collision_guard, int | float)
+                and not isinstance(self.collision_guard, bool)
+                and 0.0 <= self.collision_guard < 1.0 and self.method == "cac"):
+            fail("collision_guard", "must be None or a collision-rate margin in [0, 1), and "
+                 "applies to method 'cac'")
         if self.cert_tail is not None and not (
                 isinstance(self.cert_tail, int | float) and not isinstance(self.cert_tail, bool)
                 and 0.0 < self.cert_tail < 1.0 and self.cert_tolerance is not None):

@@ -50,13 +50,15 @@ mean Q of each critic on the batch), ``certificate_mean`` (``(1 - gamma)`` times
 unrestricted), ``active`` (the constraint binds; for unrestricted: would bind) and
 ``restricted_status`` (``"recovery"`` for a ``cert_tolerance`` step). ``cert_policy`` is the
 running mean of the policy's certificate ``(1 - gamma) E[min Q1(s, pi(s))]`` on the batches
-(Stage 1 and Stage 2), ``recovery`` (``cert_tolerance`` only) whether the update ascended
-J1 alone because ``cert_policy`` had fallen more than ``cert_tolerance`` below its value at
-the end of Stage 1; ``step_size`` (``stage2_lr_final`` only) the Stage-2 actor step size of
-the update. Episode columns are over the last ``log_window`` finished
-episodes: ``ep_return_r1``, ``ep_return_r2``, ``ep_return_dense``, ``ep_length``,
-``success_rate``, ``collision_rate``, ``timeout_rate``. No wall-clock column: two seeded
-runs give byte-identical logs; timings go to ``summary.json``.
+(Stage 1 and Stage 2), ``recovery`` (``cert_tolerance`` or ``collision_guard`` only) whether
+the update ascended J1 alone because ``cert_policy`` had fallen more than ``cert_tolerance``
+below its value at the end of Stage 1, or the training episodes' collision rate had risen
+more than ``collision_guard`` above its value there; ``step_size`` (``stage2_lr_final``
+only) the Stage-2 actor step size of the update. Episode columns are over the last
+``log_window`` finished episodes: ``ep_return_r1``, ``ep_return_r2``,
+``ep_return_dense``, ``ep_length``, ``success_rate``, ``collision_rate``,
+``timeout_rate``. No wall-clock column: two seeded runs give byte-identical logs; timings
+go to ``summary.json``.
 """
 
 from __future__ import annotations
@@ -178,6 +180,8 @@ class Trainer:
         # value at the end of Stage 1 (TrainConfig.cert_tolerance).
         self.cert_ema = math.nan
         self.cert_ref = math.nan
+        # The training episodes' collision rate at the end of Stage 1 (collision_guard).
+        self.collision_ref = math.nan
         self.anneal_start = math.nan  # env step of stage2_anneal_gate's start (NaN: not yet)
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps), self.obs_dim, self.act_dim)
 
@@ -270,6 +274,12 @@ class Trainer:
         self._obs = next_obs
         self.env_step += self.cfg.num_envs
         self.timing["collect_s"] += time.perf_counter() - t0
+
+    def collision_rate(self) -> float:
+        """The collision rate of the last ``log_window`` training episodes (0 before any)."""
+        if not self._episodes:
+            return 0.0
+        return sum(e[0] == _COLLISION for e in self._episodes) / len(self._episodes)
 
     def episode_stats(self) -> dict[str, float]:
         if not self._episodes:
@@ -481,6 +491,11 @@ class Trainer:
         cert_policy = self._track_certificate(v1.detach())
         recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
                     and cert_policy < self.cert_ref - cfg.cert_tolerance)
+        if cfg.collision_guard is not None:
+            rate = self.collision_rate()
+            if math.isnan(self.collision_ref):
+                self.collision_ref = rate
+            recovery = recovery or rate > self.collision_ref + cfg.collision_guard
         if recovery:  # ascend J1 alone, as long as an unrestricted task step
             s = np.ones_like(g2) if precond is None else np.sqrt(precond)
             h1 = s * g1
@@ -503,6 +518,7 @@ class Trainer:
             c12 = dot(h1, h2) / max(norm(h1) * norm(h2), 1e-300)
             active, status, ratio = c12 < cfg.delta, "unrestricted", 1.0
         self.timing["solve_s"] += time.perf_counter() - ts
+        guarded = cfg.cert_tolerance is not None or cfg.collision_guard is not None
         self._check_anneal_gate()
         lr = self.stage2_step_size()
         with torch.no_grad():
@@ -523,7 +539,7 @@ class Trainer:
             "step_dot_g1": step_dot_g1,
             "restricted_status": status,
             "cert_policy": cert_policy,
-            **({"recovery": int(recovery)} if cfg.cert_tolerance is not None else {}),
+            **({"recovery": int(recovery)} if guarded else {}),
             **({"step_size": lr} if cfg.stage2_lr_final is not None else {}),
         }
 
@@ -731,6 +747,7 @@ class Trainer:
         self.rms_t = int(st["rms_t"])
         self.cert_ema = float(st.get("cert_ema", math.nan))
         self.cert_ref = float(st.get("cert_ref", math.nan))
+        self.collision_ref = float(st.get("collision_ref", math.nan))
         self.anneal_start = float(st.get("anneal_start", math.nan))
         self.env_step, self.updates = int(st["env_step"]), int(st["updates"])
         self.phase_index, self.n_episodes = int(st["phase_index"]), int(st["n_episodes"])

@@ -170,6 +170,48 @@ def test_certificate_guard_ascends_j1_below_its_floor():
     assert fresh.cert_ref == 0.7
 
 
+def test_collision_guard_ascends_j1_when_training_collisions_rise():
+    """collision_guard: the reference is the training collision rate at the first Stage-2
+    step; while the rate exceeds it by more than the margin the step ascends J1 alone."""
+    from learners.trainer import _COLLISION, _SUCCESS
+
+    tr = _trainer(collision_guard=0.1)
+    tr.phase_index = 1
+    t = _batch(tr, 64)
+    ep = lambda code: (code, 0.0, 0.0, 0.0, 1.0)  # noqa: E731
+    tr._episodes.extend([ep(_COLLISION)] * 2 + [ep(_SUCCESS)] * 8)
+    row = tr._stage2_actor(t)
+    assert tr.collision_ref == pytest.approx(0.2)
+    assert row["recovery"] == 0 and row["restricted_status"] != "recovery"
+    tr._episodes.extend([ep(_COLLISION)] * 3)  # 5 of 13: 0.38 > 0.2 + 0.1
+    assert tr.collision_rate() == pytest.approx(5 / 13)
+    row = tr._stage2_actor(t)
+    assert row["recovery"] == 1 and row["restricted_status"] == "recovery"
+    assert row["step_dot_g1"] > 0
+    assert tr.collision_ref == pytest.approx(0.2)  # fixed at Stage 2's first step
+    tr._episodes.extend([ep(_SUCCESS)] * 7)  # 5 of 20: 0.25, within the margin
+    assert tr._stage2_actor(t)["recovery"] == 0
+    with pytest.raises(ValueError, match="collision_guard"):
+        TrainConfig(env_id=ENV, method="unrestricted", collision_guard=0.1)
+    with pytest.raises(ValueError, match="collision_guard"):
+        TrainConfig(env_id=ENV, method="cac", collision_guard=1.0)
+
+
+def test_collision_guard_trains_logs_and_resumes(tmp_path):
+    log = _stage2_log(collision_guard=0.0)
+    assert set(log["recovery"]) <= {0, 1}
+    rec = log[log["recovery"] == 1]
+    assert set(rec["restricted_status"]) <= {"recovery"} and (rec["step_dot_g1"] > 0).all()
+    from learners.checkpoint import save_checkpoint
+
+    tr = _trainer(collision_guard=0.1)
+    tr.collision_ref = 0.25
+    save_checkpoint(tr, tmp_path / "checkpoint.pt", replay=True)
+    fresh = _trainer(collision_guard=0.1)
+    fresh.resume(tmp_path / "checkpoint.pt")
+    assert fresh.collision_ref == 0.25
+
+
 def test_certificate_guard_trains_and_logs_its_switch():
     log = _stage2_log(cert_tolerance=0.0, cert_ema_updates=20)
     assert set(log["recovery"]) <= {0, 1} and log["cert_policy"].notna().all()
