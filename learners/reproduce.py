@@ -30,7 +30,9 @@ import shlex
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from learners.checkpoint import (
@@ -147,6 +149,35 @@ def read_log(path: str | Path) -> pd.DataFrame:
     """A training ``log.csv`` (learners/trainer.py), its text column typed as text (it is
     empty outside Stage 2, which would otherwise make pandas guess per chunk)."""
     return pd.read_csv(path, dtype={"restricted_status": str})
+
+
+def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
+    """Whether two runs are the same run: their ``log.csv`` rows at the updates both logs
+    hold (a shipped log keeps every 50th row), value for value, and every array of their
+    ``policy.npz`` and of the snapshots both hold.
+
+    Returns the rows compared, the first update at which they part (None: none), and the
+    numbers of policy files compared and of those whose arrays are all equal."""
+    from controllers.policy import load_policy
+
+    a, b = Path(a), Path(b)
+    la, lb = (read_log(d / "log.csv").set_index("update") for d in (a, b))
+    shared = la.index.intersection(lb.index)
+    cols = [c for c in la.columns if c in lb.columns]
+    xa, xb = la.loc[shared, cols], lb.loc[shared, cols]
+    same = ((xa == xb) | (xa.isna() & xb.isna())).all(axis=1)
+    snaps = sorted(p.relative_to(a) for p in (a / "snapshots").glob("policy_*.npz"))
+    files = [Path("policy.npz")] + [f for f in snaps if (b / f).exists()]
+
+    def arrays(path: Path) -> list[np.ndarray]:
+        return [x for layer in load_policy(path)[0] for x in layer]
+
+    equal = sum(
+        len(wa) == len(wb) and all(np.array_equal(x, y) for x, y in zip(wa, wb, strict=True))
+        for wa, wb in ((arrays(a / f), arrays(b / f)) for f in files))
+    return {"log rows compared": len(shared),
+            "first differing update": None if same.all() else same.index[~same.values][0],
+            "policy files compared": len(files), "policy files equal": equal}
 
 
 def install(run_dir: Path, env_id: str, method: str, dest_root: Path = PRETRAINED_DIR,
@@ -353,12 +384,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", nargs="?", const=PRETRAINED_DIR, default=None, type=Path,
                     metavar="ROOT", help="print the training cost of every shipped policy "
                     "(or of every run under ROOT) and exit")
+    ap.add_argument("--compare", nargs=2, type=Path, default=None, metavar=("RUN_A", "RUN_B"),
+                    help="say whether two run directories hold the same run (log rows at "
+                    "their shared updates, policy and snapshot arrays) and exit")
     ap.add_argument("--recovery-window", type=parse_window, default=None, metavar="START:END",
                     help="with --summary: add the certificate guard's recovery share over "
                     "the Stage-2 log rows with START <= env step < END")
     args = ap.parse_args(argv)
     if args.recovery_window is not None and args.summary is None:
         ap.error("--recovery-window needs --summary")
+    if args.compare is not None:
+        for k, v in compare_runs(*args.compare).items():
+            print(f"{k}: {v}")
+        return
     if args.summary is not None:
         t = summary_table(args.summary, args.recovery_window)
         print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))

@@ -275,12 +275,6 @@ class Trainer:
         self.env_step += self.cfg.num_envs
         self.timing["collect_s"] += time.perf_counter() - t0
 
-    def collision_rate(self) -> float:
-        """The collision rate of the last ``log_window`` training episodes (0 before any)."""
-        if not self._episodes:
-            return 0.0
-        return sum(e[0] == _COLLISION for e in self._episodes) / len(self._episodes)
-
     def episode_stats(self) -> dict[str, float]:
         if not self._episodes:
             nan = math.nan
@@ -491,9 +485,9 @@ class Trainer:
         cert_policy = self._track_certificate(v1.detach())
         recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
                     and cert_policy < self.cert_ref - cfg.cert_tolerance)
-        if cfg.collision_guard is not None:
-            rate = self.collision_rate()
-            if math.isnan(self.collision_ref):
+        if cfg.collision_guard is not None and self._episodes:
+            rate = self.episode_stats()["collision_rate"]
+            if math.isnan(self.collision_ref):  # the first Stage-2 step: Stage 1's final rate
                 self.collision_ref = rate
             recovery = recovery or rate > self.collision_ref + cfg.collision_guard
         if recovery:  # ascend J1 alone, as long as an unrestricted task step
@@ -518,7 +512,6 @@ class Trainer:
             c12 = dot(h1, h2) / max(norm(h1) * norm(h2), 1e-300)
             active, status, ratio = c12 < cfg.delta, "unrestricted", 1.0
         self.timing["solve_s"] += time.perf_counter() - ts
-        guarded = cfg.cert_tolerance is not None or cfg.collision_guard is not None
         self._check_anneal_gate()
         lr = self.stage2_step_size()
         with torch.no_grad():
@@ -539,7 +532,8 @@ class Trainer:
             "step_dot_g1": step_dot_g1,
             "restricted_status": status,
             "cert_policy": cert_policy,
-            **({"recovery": int(recovery)} if guarded else {}),
+            **({"recovery": int(recovery)}
+               if cfg.cert_tolerance is not None or cfg.collision_guard is not None else {}),
             **({"step_size": lr} if cfg.stage2_lr_final is not None else {}),
         }
 
@@ -580,7 +574,7 @@ class Trainer:
 
         After :meth:`resume` this continues from the checkpoint's phase and step.
         """
-        from learners.checkpoint import export_policy, save_checkpoint
+        from learners.checkpoint import export_policy, host_info, save_checkpoint
 
         cfg = self.cfg
         log_file = writer = None
@@ -658,7 +652,6 @@ class Trainer:
                 bar.close()
             if log_file is not None:
                 log_file.close()
-        from learners.checkpoint import host_info
         wall = time.perf_counter() - t_start
         n_steps, n_updates = self.env_step - steps_start, self.updates - updates_start
         summary = {

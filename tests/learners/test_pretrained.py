@@ -280,3 +280,27 @@ def test_read_log_types_the_stage2_status_column_without_guessing(tmp_path):
     s2 = read[read.stage == "stage2"].restricted_status
     assert list(s2[:2]) == ["recovery", "optimal"]
     assert read.restricted_status[:n1].isna().all()
+
+
+def test_compare_runs_finds_where_two_runs_part(tiny_run, tmp_path):
+    import shutil
+
+    from learners.reproduce import compare_runs, main
+
+    shipped_like = install(tiny_run, NAV, "cac", dest_root=tmp_path / "shipped")  # 1 row in 50
+    same = compare_runs(tiny_run, shipped_like)
+    assert same["first differing update"] is None
+    assert same["log rows compared"] == len(pd.read_csv(shipped_like / "log.csv"))
+    assert same["policy files compared"] == same["policy files equal"] == 1
+    other = tmp_path / "other"
+    shutil.copytree(tiny_run, other)
+    log = pd.read_csv(other / "log.csv")
+    log.loc[log["update"] == 3, "q1_loss"] += 1.0
+    log.to_csv(other / "log.csv", index=False)
+    with np.load(other / "policy.npz") as d:
+        arrays = dict(d)
+    arrays["layer0_bias"] = arrays["layer0_bias"] + 1.0
+    np.savez(other / "policy.npz", **arrays)
+    parted = compare_runs(tiny_run, other)
+    assert parted["first differing update"] == 3 and parted["policy files equal"] == 0
+    main(["--compare", str(tiny_run), str(other)])

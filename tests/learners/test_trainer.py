@@ -184,7 +184,7 @@ def test_collision_guard_ascends_j1_when_training_collisions_rise():
     assert tr.collision_ref == pytest.approx(0.2)
     assert row["recovery"] == 0 and row["restricted_status"] != "recovery"
     tr._episodes.extend([ep(_COLLISION)] * 3)  # 5 of 13: 0.38 > 0.2 + 0.1
-    assert tr.collision_rate() == pytest.approx(5 / 13)
+    assert tr.episode_stats()["collision_rate"] == pytest.approx(5 / 13)
     row = tr._stage2_actor(t)
     assert row["recovery"] == 1 and row["restricted_status"] == "recovery"
     assert row["step_dot_g1"] > 0
