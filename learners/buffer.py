@@ -68,6 +68,19 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty buffer")
         idx = rng.integers(0, self.size, size=batch_size)
+        return self._rows(idx)
+
+    def sample_recent(self, batch_size: int, window: int, rng: np.random.Generator) -> Batch:
+        """Sample uniformly, with replacement, from the ``window`` most recently added rows
+        (all rows while fewer are held)."""
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty buffer")
+        if window < 1:
+            raise ValueError(f"window must be >= 1, got {window}")
+        back = rng.integers(0, min(window, self.size), size=batch_size)
+        return self._rows((self.pos - 1 - back) % self.capacity)
+
+    def _rows(self, idx: np.ndarray) -> Batch:
         return Batch(*(getattr(self, name)[idx] for name in self._FIELDS))
 
     def state_dict(self) -> dict[str, np.ndarray | int]:

@@ -140,6 +140,8 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "recent_episodes": [[float(x) for x in e] for e in t._episodes],
         "torch_generator": t.gen.get_state(),
         "numpy_generator": json.dumps(bitgen),
+        "cert_generators": None if t.cert_gen is None else [
+            t.cert_gen.get_state(), json.dumps(t.cert_rng.bit_generator.state)],
         "versions": package_versions(),
         "host": host_info(),
         "command": t.command,

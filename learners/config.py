@@ -128,6 +128,18 @@ class TrainConfig:
     lower-tail CVaR_q), which weighs the states nearest an unsafe end, where a collision
     starts, more than the mean over the whole replay does. The guard (``cert_tolerance``)
     and the logged ``cert_policy`` then use that statistic."""
+    cert_recent: int | None = None
+    """The certificate's states: None (the update's replay minibatch) or a window ``w``.
+
+    Eq. (3) protects ``J1``, an expectation over the states the *current* policy visits,
+    but a uniform replay minibatch mixes in states of much older policies (early in Stage 2,
+    mostly Stage 1's). With ``w`` set, every actor update also draws a second minibatch
+    (``batch_size`` rows) uniformly from the ``w`` most recently collected transitions:
+    Stage 2's ``g1`` (the gradient Eq. (3) keeps non-negative, and the guards' recovery
+    step) and ``cert_policy`` (the statistic ``cert_tolerance`` watches, from Stage 1 on)
+    are computed on it, while ``g2`` and the critics keep the uniform minibatch. The
+    second minibatch and its action noise come from their own random streams, so Stage 1
+    trains exactly as without the option (only the logged ``cert_policy`` differs)."""
     stage2_step: str = "rmsprop"
     """Stage-2 actor step: 'rmsprop' (Eq. (3) in a diagonal RMSprop metric) or 'sgd'."""
     stage2_lr: float = 3e-4
@@ -285,6 +297,11 @@ class TrainConfig:
                 and 0.0 < self.cert_tail < 1.0 and self.cert_tolerance is not None):
             fail("cert_tail", "must be None or a fraction in (0, 1), and needs cert_tolerance "
                  "(it changes the statistic the certificate guard watches)")
+        if self.cert_recent is not None and not (
+                isinstance(self.cert_recent, int) and not isinstance(self.cert_recent, bool)
+                and self.cert_recent >= 1 and self.method in TWO_STAGE):
+            fail("cert_recent", "must be None or a positive number of transitions, and "
+                 f"applies to the two-stage methods {TWO_STAGE}")
         if isinstance(self.cert_ema_updates, bool) or not (
                 isinstance(self.cert_ema_updates, int) and self.cert_ema_updates >= 1):
             fail("cert_ema_updates", "must be an integer >= 1")

@@ -141,6 +141,12 @@ class Trainer:
         torch.set_num_threads(cfg.torch_threads)
         self.gen = torch.Generator().manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
+        # cert_recent's minibatch and action noise: streams of their own, so that the
+        # option leaves every other draw of the run where it was.
+        self.cert_gen = self.cert_rng = None
+        if cfg.cert_recent is not None:
+            self.cert_gen = torch.Generator().manual_seed(cfg.seed + 104_729)
+            self.cert_rng = np.random.default_rng([cfg.seed, 104_729])
         if env is None:
             kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "reward"}
             env = safenav.make_vec(cfg.env_id, cfg.num_envs, **kwargs)
@@ -398,14 +404,16 @@ class Trainer:
         if s2 is not None:
             row["q2_loss"], row["q2_mean"] = s2
         if actor:
+            tc = t if self.cert_rng is None else self._tensors(self.buffer.sample_recent(
+                self.cfg.batch_size, self.cfg.cert_recent, self.cert_rng))
             averaging = self.cfg.actor_ema > 0 and (self.phase == "stage2"
                                                     or not self.cfg.two_stage)
             if averaging and self.actor_ema is None:
                 self.actor_ema = copy.deepcopy(self.actor)
             if self.phase == "stage2":
-                row.update(self._stage2_actor(t))
+                row.update(self._stage2_actor(t, tc))
             else:
-                row.update(self._adam_actor(t))
+                row.update(self._adam_actor(t, tc))
             if averaging:
                 self._polyak(self.actor, self.actor_ema, self.cfg.actor_ema)
         if y1 is not None:
@@ -423,8 +431,16 @@ class Trainer:
         self.alpha_opt.step()
         return loss.item()
 
-    def _adam_actor(self, t) -> dict[str, Any]:
-        """SAC actor step on Q1 (Stage 1) or Q2 (single-stage)."""
+    def _cert_sample(self, tc) -> tuple[torch.Tensor, torch.Tensor]:
+        """The certificate's states (``cert_recent``'s minibatch ``tc``) and actions on them,
+        with noise from the option's own stream."""
+        noise = torch.randn(len(tc["r1"]), self.act_dim, generator=self.cert_gen,
+                            dtype=torch.float64)
+        return tc["obs"], self.actor.sample(tc["obs"], noise)[0]
+
+    def _adam_actor(self, t, tc=None) -> dict[str, Any]:
+        """SAC actor step on Q1 (Stage 1) or Q2 (single-stage); ``tc`` (``cert_recent``)
+        holds the states of the tracked certificate, else ``t``."""
         q = self.q1 if self.phase == "stage1" else self.q2
         a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
         qmin = q(t["obs"], a).min(0).values.to(torch.float64)
@@ -434,7 +450,12 @@ class Trainer:
         self.actor_opt.step()
         extra = {}
         if self.phase == "stage1":
-            extra["cert_policy"] = self._track_certificate(qmin.detach())
+            if tc is None or tc is t:
+                v1 = qmin.detach()
+            else:
+                with torch.no_grad():
+                    v1 = self.q1(*self._cert_sample(tc)).min(0).values.to(torch.float64)
+            extra["cert_policy"] = self._track_certificate(v1)
         return {
             **extra,
             "actor_loss": loss.item(),
@@ -457,11 +478,13 @@ class Trainer:
         self.cert_ema = c if math.isnan(self.cert_ema) else (1.0 - k) * self.cert_ema + k * c
         return self.cert_ema
 
-    def _stage2_actor(self, t) -> dict[str, Any]:
-        """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring)."""
+    def _stage2_actor(self, t, tc=None) -> dict[str, Any]:
+        """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring);
+        J1 and its gradient on ``tc`` (``cert_recent``'s minibatch), else on ``t``."""
         cfg = self.cfg
         a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
-        q1_pi, q2_pi = self._both(lambda: self.q1(t["obs"], a), lambda: self.q2(t["obs"], a))
+        s1, a1 = (t["obs"], a) if tc is None or tc is t else self._cert_sample(tc)
+        q1_pi, q2_pi = self._both(lambda: self.q1(s1, a1), lambda: self.q2(t["obs"], a))
         v1 = q1_pi.min(0).values.to(torch.float64)
         j1 = v1.mean()
         j2 = (q2_pi.min(0).values.to(torch.float64) - self.alpha * logp).mean()
@@ -750,6 +773,10 @@ class Trainer:
         self._episodes.extend(tuple(e) for e in st["recent_episodes"])
         self.gen.set_state(st["torch_generator"])
         self.rng.bit_generator.state = json.loads(st["numpy_generator"])
+        if self.cert_gen is not None:
+            cert_torch, cert_numpy = st["cert_generators"]
+            self.cert_gen.set_state(cert_torch)
+            self.cert_rng.bit_generator.state = json.loads(cert_numpy)
         ckpt = Path(checkpoint)
         load_replay(self.buffer, (ckpt if ckpt.is_dir() else ckpt.parent) / "replay.npz")
         if self.buffer.size != st["replay_size"]:

@@ -643,3 +643,62 @@ def test_certificate_tail_is_validated():
             TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, cert_tail=bad)
     ok = TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, cert_tail=0.1)
     assert ok.cert_tail == 0.1
+
+
+def test_cert_recent_computes_the_certificate_on_its_own_minibatch():
+    """cert_recent: Stage 2's cert_policy is (1 - gamma) min Q1 on the second minibatch
+    ``tc`` with actions from the option's own noise stream, not on the update's batch."""
+    tr = _trainer(cert_recent=100, cert_tolerance=0.05, cert_ema_updates=1)
+    tr.phase_index = 1
+    t, tc = _batch(tr, 64), _batch(tr, 64)
+    tc["obs"] = tc["obs"] * 0.5 + 0.3  # other states than t's
+    state = tr.cert_gen.get_state()
+    with torch.no_grad():
+        s, a = tr._cert_sample(tc)
+        v = tr.q1(s, a).min(0).values.to(torch.float64).mean().item()
+    tr.cert_gen.set_state(state)
+    main = tr.gen.get_state()
+    row = tr._stage2_actor(t, tc)
+    assert row["cert_policy"] == pytest.approx((1 - tr.cfg.gamma) * v)
+    assert row["step_dot_g1"] >= -1e-8
+    # the update's own stream drew only the task batch's noise
+    other = _trainer(cert_recent=100, cert_tolerance=0.05, cert_ema_updates=1)
+    other.gen.set_state(main)
+    other._noise(64)
+    assert torch.equal(other.gen.get_state(), tr.gen.get_state())
+
+
+def test_cert_recent_leaves_stage1_training_unchanged_and_resumes(tmp_path):
+    """Stage 1 trains exactly as without the option (only the logged cert_policy may
+    differ); Stage 2 then differs; the option's streams survive a checkpoint."""
+    kw = dict(env=ENV, method="cac", seed=1, steps=1600, out=None, progress=False,
+              learning_starts=400, stage2_critic_warmup=10, updates_per_step=1.0, **SMALL)
+    plain = pd.DataFrame(learners.train(**kw)["log"])
+    recent = pd.DataFrame(learners.train(**kw, cert_recent=200)["log"])
+    cols = [c for c in plain.columns if c != "cert_policy"]
+    s1p, s1r = plain[plain["stage"] == "stage1"], recent[recent["stage"] == "stage1"]
+    pd.testing.assert_frame_equal(s1p[cols].reset_index(drop=True),
+                                  s1r[cols].reset_index(drop=True))
+    assert not np.allclose(s1p["cert_policy"], s1r["cert_policy"])
+    s2p, s2r = (x[(x["stage"] == "stage2") & x["step_dot_g1"].notna()] for x in (plain, recent))
+    assert len(s2p) == len(s2r) > 0 and not np.allclose(s2p["actor_loss"], s2r["actor_loss"])
+    assert (s2r["step_dot_g1"] >= -1e-8).all()
+    from learners.checkpoint import save_checkpoint
+
+    tr = _trainer(cert_recent=200)
+    tr.cert_rng.integers(0, 10, size=5)  # move the streams off their seeds
+    torch.randn(3, generator=tr.cert_gen)
+    save_checkpoint(tr, tmp_path / "checkpoint.pt", replay=True)
+    fresh = _trainer(cert_recent=200)
+    fresh.resume(tmp_path / "checkpoint.pt")
+    assert torch.equal(fresh.cert_gen.get_state(), tr.cert_gen.get_state())
+    assert fresh.cert_rng.integers(0, 10**9) == tr.cert_rng.integers(0, 10**9)
+
+
+def test_cert_recent_is_validated():
+    for bad in (0, -5, 2.5, True):
+        with pytest.raises(ValueError, match="cert_recent"):
+            TrainConfig(env_id=ENV, method="cac", cert_recent=bad)
+    with pytest.raises(ValueError, match="cert_recent"):
+        TrainConfig(env_id=ENV, method="goal_only", cert_recent=100)
+    assert TrainConfig(env_id=ENV, method="unrestricted", cert_recent=100).cert_recent == 100
