@@ -120,6 +120,14 @@ class TrainConfig:
     ``recovery`` column). The certificate guard watches the critic's estimate; this one
     watches the outcome the certificate is meant to bound, so it acts when the critic misses
     a rise in collisions. None (the default) is off."""
+    recovery_step: str = "j1"
+    """The guards' recovery step (``cert_tolerance``, ``collision_guard``).
+
+    ``"j1"`` (the default): ascend J1 alone, ``P g1`` scaled to the length of an
+    unrestricted task step in the RMSprop metric (no entropy term). ``"stage1"``: take
+    Stage 1's update instead, Adam (its state kept from Stage 1, ``actor_lr``) on Stage 1's
+    objective ``alpha log pi - min Q1`` on the certificate's minibatch, so the entropy term
+    keeps the policy from saturating while it recovers."""
     cert_tail: float | None = None
     """Guard statistic: None (batch mean) or q in (0, 1) (mean of the lowest share q).
 
@@ -297,6 +305,13 @@ class TrainConfig:
                 and 0.0 < self.cert_tail < 1.0 and self.cert_tolerance is not None):
             fail("cert_tail", "must be None or a fraction in (0, 1), and needs cert_tolerance "
                  "(it changes the statistic the certificate guard watches)")
+        if self.recovery_step not in ("j1", "stage1"):
+            fail("recovery_step", "must be 'j1' (ascend J1 alone) or 'stage1' (Stage 1's "
+                 "update)")
+        if self.recovery_step != "j1" and self.cert_tolerance is None \
+                and self.collision_guard is None:
+            fail("recovery_step", "only acts with a guard: set cert_tolerance or "
+                 "collision_guard")
         if self.cert_recent is not None and not (
                 isinstance(self.cert_recent, int) and not isinstance(self.cert_recent, bool)
                 and self.cert_recent >= 1 and self.method in TWO_STAGE):

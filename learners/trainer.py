@@ -35,6 +35,11 @@ Actor:
   actually written and logged every update. ``unrestricted`` takes the same step with
   ``e = g2``. Stage 2 starts from Stage 1's actor, critics, temperature and replay data,
   keeps training Q1 on ``r1`` (Algorithm 1, line 15) and never takes random actions.
+  With ``cert_recent = w``, ``g1`` (and the guards' statistic) is taken on a second
+  minibatch drawn from the ``w`` most recent transitions instead of the update's one.
+  With a guard (``cert_tolerance``, ``collision_guard``) the update may instead be a
+  recovery step: ``P g1`` at the task step's length (``recovery_step = "j1"``) or Stage 1's
+  Adam step on ``alpha log pi - min Q1`` (``"stage1"``).
 
 The environment is any batched env with the ``safenav.make_vec`` interface (same-step
 autoreset, ``info`` arrays ``r1, r2, r_dense, l, outcome, final_obs``, ``alpha0``,
@@ -431,12 +436,12 @@ class Trainer:
         self.alpha_opt.step()
         return loss.item()
 
-    def _cert_sample(self, tc) -> tuple[torch.Tensor, torch.Tensor]:
-        """The certificate's states (``cert_recent``'s minibatch ``tc``) and actions on them,
-        with noise from the option's own stream."""
+    def _cert_sample(self, tc) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The certificate's states (``cert_recent``'s minibatch ``tc``), actions on them
+        (noise from the option's own stream) and their log-densities."""
         noise = torch.randn(len(tc["r1"]), self.act_dim, generator=self.cert_gen,
                             dtype=torch.float64)
-        return tc["obs"], self.actor.sample(tc["obs"], noise)[0]
+        return tc["obs"], *self.actor.sample(tc["obs"], noise)
 
     def _adam_actor(self, t, tc=None) -> dict[str, Any]:
         """SAC actor step on Q1 (Stage 1) or Q2 (single-stage); ``tc`` (``cert_recent``)
@@ -454,7 +459,8 @@ class Trainer:
                 v1 = qmin.detach()
             else:
                 with torch.no_grad():
-                    v1 = self.q1(*self._cert_sample(tc)).min(0).values.to(torch.float64)
+                    s1, a1, _ = self._cert_sample(tc)
+                    v1 = self.q1(s1, a1).min(0).values.to(torch.float64)
             extra["cert_policy"] = self._track_certificate(v1)
         return {
             **extra,
@@ -483,11 +489,25 @@ class Trainer:
         J1 and its gradient on ``tc`` (``cert_recent``'s minibatch), else on ``t``."""
         cfg = self.cfg
         a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
-        s1, a1 = (t["obs"], a) if tc is None or tc is t else self._cert_sample(tc)
+        s1, a1, logp1 = (t["obs"], a, logp) if tc is None or tc is t else self._cert_sample(tc)
         q1_pi, q2_pi = self._both(lambda: self.q1(s1, a1), lambda: self.q2(t["obs"], a))
         v1 = q1_pi.min(0).values.to(torch.float64)
         j1 = v1.mean()
         j2 = (q2_pi.min(0).values.to(torch.float64) - self.alpha * logp).mean()
+        if math.isnan(self.cert_ref):  # the first Stage-2 step: Stage 1's final value
+            self.cert_ref = self.cert_ema
+        cert_policy = self._track_certificate(v1.detach())
+        recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
+                    and cert_policy < self.cert_ref - cfg.cert_tolerance)
+        if cfg.collision_guard is not None and self._episodes:
+            rate = self.episode_stats()["collision_rate"]
+            if math.isnan(self.collision_ref):  # the first Stage-2 step: Stage 1's final rate
+                self.collision_ref = rate
+            recovery = recovery or rate > self.collision_ref + cfg.collision_guard
+        soft = None  # recovery_step = "stage1": the gradient of Stage 1's actor objective
+        if recovery and cfg.recovery_step == "stage1":
+            soft = flat_grad((self.alpha * logp1 - v1).mean(), self.actor_params,
+                             retain_graph=True)
         # Two backward passes over the shared actor graph: concurrent ones must both keep it.
         shared = self._pool is not None
         g1, g2 = self._both(
@@ -503,16 +523,6 @@ class Trainer:
             self.rms_v += (1.0 - cfg.rmsprop_decay) * g2 * g2
             v_hat = self.rms_v / (1.0 - cfg.rmsprop_decay**self.rms_t)
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
-        if math.isnan(self.cert_ref):  # the first Stage-2 step: Stage 1's final value
-            self.cert_ref = self.cert_ema
-        cert_policy = self._track_certificate(v1.detach())
-        recovery = (cfg.method == "cac" and cfg.cert_tolerance is not None
-                    and cert_policy < self.cert_ref - cfg.cert_tolerance)
-        if cfg.collision_guard is not None and self._episodes:
-            rate = self.episode_stats()["collision_rate"]
-            if math.isnan(self.collision_ref):  # the first Stage-2 step: Stage 1's final rate
-                self.collision_ref = rate
-            recovery = recovery or rate > self.collision_ref + cfg.collision_guard
         if recovery:  # ascend J1 alone, as long as an unrestricted task step
             s = np.ones_like(g2) if precond is None else np.sqrt(precond)
             h1 = s * g1
@@ -539,7 +549,15 @@ class Trainer:
         lr = self.stage2_step_size()
         with torch.no_grad():
             theta_old = parameters_to_vector(self.actor_params)
-            vector_to_parameters(theta_old + lr * torch.from_numpy(step), self.actor_params)
+            if soft is None:
+                vector_to_parameters(theta_old + lr * torch.from_numpy(step), self.actor_params)
+            else:  # Stage 1's update: its Adam (state kept from Stage 1) on its objective
+                offset = 0
+                for p in self.actor_params:
+                    p.grad = soft[offset:offset + p.numel()].view_as(p).to(p.dtype)
+                    offset += p.numel()
+                self.actor_opt.step()
+                self.actor_opt.zero_grad(set_to_none=True)
             applied = (parameters_to_vector(self.actor_params) - theta_old).numpy()
         n1, n2, ns = (norm(x) for x in (g1, g2, applied))
         step_dot_g1 = dot(applied, g1)

@@ -654,7 +654,7 @@ def test_cert_recent_computes_the_certificate_on_its_own_minibatch():
     tc["obs"] = tc["obs"] * 0.5 + 0.3  # other states than t's
     state = tr.cert_gen.get_state()
     with torch.no_grad():
-        s, a = tr._cert_sample(tc)
+        s, a, _ = tr._cert_sample(tc)
         v = tr.q1(s, a).min(0).values.to(torch.float64).mean().item()
     tr.cert_gen.set_state(state)
     main = tr.gen.get_state()
@@ -702,3 +702,47 @@ def test_cert_recent_is_validated():
     with pytest.raises(ValueError, match="cert_recent"):
         TrainConfig(env_id=ENV, method="goal_only", cert_recent=100)
     assert TrainConfig(env_id=ENV, method="unrestricted", cert_recent=100).cert_recent == 100
+
+
+def test_recovery_step_stage1_takes_stage1s_update_on_the_certificate_batch():
+    """recovery_step = "stage1": in recovery the actor moves by Stage 1's Adam step on
+    alpha log pi - min Q1 (the same step a Stage-1 update on that batch takes), and the
+    log marks it recovery; out of recovery the step is Eq. (3)'s as before."""
+    import copy
+
+    tr = _trainer(cert_tolerance=0.05, cert_ema_updates=1, recovery_step="stage1")
+    tr.phase_index = 1
+    t = _batch(tr, 64)
+    tr.cert_ref = 10.0  # far above any certificate: recovery
+    ref = copy.deepcopy(tr)  # the same networks, optimiser state and generators
+    ref.phase_index = 0
+    row = tr._stage2_actor(t)
+    assert row["recovery"] == 1 and row["restricted_status"] == "recovery"
+    ref._adam_actor(t)  # Stage 1's update, drawing the same noise
+    for p, q in zip(tr.actor.parameters(), ref.actor.parameters(), strict=True):
+        assert torch.allclose(p, q, atol=1e-7)
+    tr.cert_ref = -10.0  # below any certificate: Eq. (3)
+    row = tr._stage2_actor(t)
+    assert row["recovery"] == 0 and row["step_dot_g1"] >= -1e-8
+    with pytest.raises(ValueError, match="recovery_step"):
+        TrainConfig(env_id=ENV, method="cac", recovery_step="stage1")  # no guard
+    with pytest.raises(ValueError, match="recovery_step"):
+        TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, recovery_step="adam")
+
+
+def test_recovery_step_stage1_trains_with_cert_recent(monkeypatch):
+    """A whole short training in which every Stage-2 update is a Stage-1 recovery step
+    (the tracked certificate is forced below any floor)."""
+    cfg = TrainConfig(env_id=ENV, method="cac", seed=1, steps=1600, learning_starts=400,
+                      stage2_critic_warmup=10, updates_per_step=1.0, cert_tolerance=0.05,
+                      recovery_step="stage1", cert_recent=200, **SMALL)
+    tr = Trainer(cfg, None, progress=False)
+    real = tr._track_certificate
+    monkeypatch.setattr(tr, "_track_certificate",
+                        lambda v: real(v) if tr.phase == "stage1" else -1.0)
+    tr.train()
+    log = pd.DataFrame(tr.log_rows)
+    s2 = log[(log["stage"] == "stage2") & log["step_dot_g1"].notna()]
+    assert len(s2) > 0 and (s2["recovery"] == 1).all()
+    assert set(s2["restricted_status"]) == {"recovery"}
+    assert all(torch.isfinite(p).all() for p in tr.actor.parameters())
