@@ -129,6 +129,8 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_small results/auv_tail_guard --success-target 0.9 --collision-target 0.05 --min-train-success 0.75 --out results/auv_tail_guard_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_anneal_gate.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_collision_guard.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_cert_recent.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_stage1.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
