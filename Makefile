@@ -131,6 +131,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_collision_guard.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_recent.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_stage1.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
