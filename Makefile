@@ -132,6 +132,8 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_recent.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_stage1.toml --train-missing --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma.toml --train-missing --workers 2
+	$(VPY) -m studies.seeds results/auv_gamma --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_runs
+	$(VPY) -m studies.collisions results/auv_gamma
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
