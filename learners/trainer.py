@@ -455,7 +455,7 @@ class Trainer:
         self.actor_opt.step()
         extra = {}
         if self.phase == "stage1":
-            if tc is None or tc is t:
+            if tc is None or tc is t:  # the certificate on the update's own minibatch
                 v1 = qmin.detach()
             else:
                 with torch.no_grad():
@@ -523,10 +523,12 @@ class Trainer:
             self.rms_v += (1.0 - cfg.rmsprop_decay) * g2 * g2
             v_hat = self.rms_v / (1.0 - cfg.rmsprop_decay**self.rms_t)
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
-        if recovery:  # ascend J1 alone, as long as an unrestricted task step
-            s = np.ones_like(g2) if precond is None else np.sqrt(precond)
-            h1 = s * g1
-            step = s * h1 * (norm(s * g2) / max(norm(h1), 1e-300))
+        if recovery:
+            step = None  # recovery_step = "stage1": Stage 1's Adam step, applied below
+            if soft is None:  # ascend J1 alone, as long as an unrestricted task step
+                s = np.ones_like(g2) if precond is None else np.sqrt(precond)
+                h1 = s * g1
+                step = s * h1 * (norm(s * g2) / max(norm(h1), 1e-300))
             active, status, ratio = False, "recovery", math.nan
         elif cfg.method == "cac":
             if precond is None:
