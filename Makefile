@@ -162,6 +162,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/nav_starts.toml --train-missing --workers 2
 	$(VPY) -m studies.calibration --config studies/configs/calibration_explore.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma.toml
+	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_long.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
 
