@@ -140,6 +140,7 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_gamma_stage1 --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_stage1_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_long.toml --train-missing --workers 2
 	$(VPY) -m studies.seeds results/auv_gamma_stage1_long --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_stage1_long_runs
+	$(VPY) -m studies.collisions results/auv_gamma_stage1_long
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
