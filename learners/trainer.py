@@ -504,10 +504,10 @@ class Trainer:
             if math.isnan(self.collision_ref):  # the first Stage-2 step: Stage 1's final rate
                 self.collision_ref = rate
             recovery = recovery or rate > self.collision_ref + cfg.collision_guard
-        soft = None  # recovery_step = "stage1": the gradient of Stage 1's actor objective
+        stage1_grads = None  # recovery_step = "stage1": the gradients of Stage 1's objective
         if recovery and cfg.recovery_step == "stage1":
-            soft = flat_grad((self.alpha * logp1 - v1).mean(), self.actor_params,
-                             retain_graph=True)
+            stage1_grads = torch.autograd.grad((self.alpha * logp1 - v1).mean(),
+                                               self.actor_params, retain_graph=True)
         # Two backward passes over the shared actor graph: concurrent ones must both keep it.
         shared = self._pool is not None
         g1, g2 = self._both(
@@ -525,7 +525,7 @@ class Trainer:
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
         if recovery:
             step = None  # recovery_step = "stage1": Stage 1's Adam step, applied below
-            if soft is None:  # ascend J1 alone, as long as an unrestricted task step
+            if stage1_grads is None:  # ascend J1 alone, as long as an unrestricted task step
                 s = np.ones_like(g2) if precond is None else np.sqrt(precond)
                 h1 = s * g1
                 step = s * h1 * (norm(s * g2) / max(norm(h1), 1e-300))
@@ -551,13 +551,11 @@ class Trainer:
         lr = self.stage2_step_size()
         with torch.no_grad():
             theta_old = parameters_to_vector(self.actor_params)
-            if soft is None:
+            if stage1_grads is None:
                 vector_to_parameters(theta_old + lr * torch.from_numpy(step), self.actor_params)
             else:  # Stage 1's update: its Adam (state kept from Stage 1) on its objective
-                offset = 0
-                for p in self.actor_params:
-                    p.grad = soft[offset:offset + p.numel()].view_as(p).to(p.dtype)
-                    offset += p.numel()
+                for p, g in zip(self.actor_params, stage1_grads, strict=True):
+                    p.grad = g
                 self.actor_opt.step()
                 self.actor_opt.zero_grad(set_to_none=True)
             applied = (parameters_to_vector(self.actor_params) - theta_old).numpy()
