@@ -17,6 +17,7 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
     python -m learners.reproduce                        # every recipe, 2 at a time
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
     python -m learners.reproduce --recipe paper          # AUV2D's paper recipe, every method
+    python -m learners.reproduce --recipe gamma997       # AUV2D's CAC at gamma = 0.997
     python -m learners.reproduce --summary              # training cost of what is shipped
     python -m learners.reproduce --summary results/auv_small/policies \
         --recovery-window 800000:1000000                # + the guard's recovery share there
@@ -44,7 +45,8 @@ from learners.checkpoint import (
 from learners.config import METHODS, TWO_STAGE
 from safenav.spaces import deployment_options, make_call
 
-__all__ = ["NAMED_RECIPES", "RECIPES", "install", "recipe", "reproduce", "write_readme"]
+__all__ = ["NAMED_RECIPES", "RECIPES", "covered_methods", "install", "recipe", "reproduce",
+           "write_readme"]
 
 _NAV = "safenav/Nav2D-v0"
 _AUV = "safenav/AUV2D-v0"
@@ -104,10 +106,19 @@ RECIPES: dict[tuple[str, str], dict] = {
 """The training configuration of every shipped policy of the default recipes (TrainConfig
 fields): the paper's recipe on Nav2D and CartPole, the DVL-annealed one on AUV2D."""
 
+# AUV2D's CAC at a certificate horizon of an episode (docs/auv2d_experiments.md, "A longer
+# Stage 1 at gamma = 0.997"; studies/configs/auv_gamma_stage1_long.toml, auv_gamma_fresh.toml):
+# the DVL-annealed recipe with gamma = 0.997, the guard on the certificate's lower tail,
+# 2.0M env steps with a 600k Stage 1. Training seed 21 is the first seed of the study file
+# (not its best run); two update threads are an execution option that changes no number.
+_GAMMA997 = {**_DVL_ANNEALED, **_DVL_ANNEALED_METHOD["cac"], "seed": 21, "steps": 2_000_000,
+             "stage1_fraction": 0.3, "gamma": 0.997, "cert_tail": 0.1, "update_threads": 2}
+
 NAMED_RECIPES: dict[str, dict[tuple[str, str], dict]] = {
     # AUV2D's default before the DVL-annealed recipe replaced it (2026-12-16); the studies
     # that analyse it name it (`[recipes] "safenav/AUV2D-v0" = "paper"` in studies/configs).
     "paper": {(_AUV, m): _PAPER[(_AUV, m)] for m in METHODS},
+    "gamma997": {(_AUV, "cac"): _GAMMA997},
 }
 """Recipes shipped beside the default ones, by name: (environment, method) -> TrainConfig
 fields; installed into ``learners/pretrained/<env>/<recipe>/<method>/`` and found with
@@ -125,6 +136,14 @@ def recipe(env_id: str, method: str, name: str | None = None) -> dict:
         raise ValueError(f"recipe {name or 'default'!r} has no ({env_id}, {method}); it "
                          f"covers {sorted(table)}")
     return table[(env_id, method)]
+
+
+def covered_methods(envs: list[str], name: str | None = None) -> list[str]:
+    """The methods recipe ``name`` (None: the default) trains for any of ``envs``, in
+    :data:`METHODS` order (every method when it covers none of them, so that the recipe
+    lookup names what it covers)."""
+    table = RECIPES if name is None else NAMED_RECIPES.get(name, {})
+    return [m for m in METHODS if any((e, m) in table for e in envs)] or list(METHODS)
 
 
 def cli_command(env_id: str, method: str, config: dict, keys) -> str:
@@ -375,7 +394,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", action="append", dest="envs",
                     help="environment id (repeatable); default: all")
-    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--methods", default=None,
+                    help="comma-separated; default: every method the recipe covers")
     ap.add_argument("--work", type=Path, default=Path("runs/reproduce"))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--recipe", default=None, metavar="NAME",
@@ -405,13 +425,14 @@ def main(argv: list[str] | None = None) -> None:
         return
     table = RECIPES if args.recipe is None else NAMED_RECIPES.get(args.recipe, {})
     envs = args.envs or sorted({e for e, _ in table}) or [""]
+    methods = args.methods.split(",") if args.methods else covered_methods(envs, args.recipe)
     try:
         for e in envs:
-            for m in args.methods.split(","):
+            for m in methods:
                 recipe(e, m, args.recipe)
     except ValueError as e:
         ap.error(str(e))
-    for dest in reproduce(envs, args.methods.split(","), args.work, args.jobs, args.recipe):
+    for dest in reproduce(envs, methods, args.work, args.jobs, args.recipe):
         print(f"installed {dest}")
 
 

@@ -136,12 +136,23 @@ def test_recipe_lookup_errors_name_what_exists():
                                           "tau": 0.02}
     assert recipe(NAV, "cac").get("eval_env_kwargs") is None
     with pytest.raises(ValueError, match=r"no recipe named 'nope'; named recipes: "
-                       r"\['paper'\]"):
+                       r"\['gamma997', 'paper'\]"):
         recipe(AUV, "cac", "nope")
     with pytest.raises(ValueError, match=r"recipe 'paper' has no \(safenav/Nav2D-v0"):
         recipe(NAV, "cac", "paper")
     with pytest.raises(ValueError, match="recipe must be None"):
         learners.pretrained(AUV, "cac", recipe="cac")
+
+
+def test_reproduce_trains_the_methods_a_recipe_covers_by_default():
+    from learners.config import METHODS
+    from learners.reproduce import covered_methods, main
+
+    assert covered_methods([AUV], "gamma997") == ["cac"]
+    assert covered_methods([AUV], "paper") == list(METHODS)
+    assert covered_methods([NAV, AUV]) == list(METHODS)
+    with pytest.raises(SystemExit):  # the recipe has no Nav2D policy: an error, no training
+        main(["--recipe", "gamma997", "--env", NAV])
 
 
 def test_recipe_command_lines_parse_back_to_the_config():
