@@ -141,6 +141,13 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_long.toml --train-missing --workers 2
 	$(VPY) -m studies.seeds results/auv_gamma_stage1_long --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_stage1_long_runs
 	$(VPY) -m studies.collisions results/auv_gamma_stage1_long
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_fresh.toml --train-missing --workers 2
+	$(VPY) -m studies.seeds results/auv_gamma_fresh --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_fresh_runs
+	$(VPY) -m studies.seeds results/auv_gamma_stage1_long results/auv_gamma_fresh --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_long_all_runs
+	$(VPY) -m studies.collisions results/auv_gamma_fresh
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_long_cert.toml --workers 2
+	$(VPY) -m studies.paired results/auv_gamma_long_cert --base cac --other cac+cert
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_long_solo.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
@@ -164,6 +171,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_explore.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_long.toml
+	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_fresh.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
 
