@@ -40,6 +40,7 @@ bench: $(STAMP)
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
 	$(VPY) -m learners.reproduce --recipe paper
+	$(VPY) -m learners.reproduce --recipe gamma997 --jobs 1
 
 # The results of the README and docs/auv2d_experiments.md, command for command (each study
 # resumes if interrupted).

@@ -204,7 +204,7 @@ def test_summary_lists_every_shipped_policy_with_its_cost():
     # grouped by environment, each environment's default recipe first
     keys = list(zip(t.env, t.recipe != "default", t.recipe, t.method, strict=True))
     assert keys == sorted(keys)
-    assert set(t.loc[t.env == "AUV2D-v0", "recipe"]) == {"default", "paper"}
+    assert set(t.loc[t.env == "AUV2D-v0", "recipe"]) == {"default", "gamma997", "paper"}
 
 
 def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
