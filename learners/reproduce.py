@@ -138,11 +138,17 @@ def recipe(env_id: str, method: str, name: str | None = None) -> dict:
     return table[(env_id, method)]
 
 
+def _recipe_table(name: str | None) -> dict[tuple[str, str], dict]:
+    """The (environment, method) -> config table of recipe ``name`` (None: the default);
+    empty for a name that is not a recipe."""
+    return RECIPES if name is None else NAMED_RECIPES.get(name, {})
+
+
 def covered_methods(envs: list[str], name: str | None = None) -> list[str]:
     """The methods recipe ``name`` (None: the default) trains for any of ``envs``, in
     :data:`METHODS` order (every method when it covers none of them, so that the recipe
     lookup names what it covers)."""
-    table = RECIPES if name is None else NAMED_RECIPES.get(name, {})
+    table = _recipe_table(name)
     return [m for m in METHODS if any((e, m) in table for e in envs)] or list(METHODS)
 
 
@@ -224,7 +230,7 @@ def write_readme(dest: Path, env_id: str, method: str, recipe_name: str | None =
     dest = Path(dest)
     config = json.loads((dest / "config.json").read_text())
     summary = json.loads((dest / "summary.json").read_text())
-    table = RECIPES if recipe_name is None else NAMED_RECIPES.get(recipe_name, {})
+    table = _recipe_table(recipe_name)
     command = cli_command(env_id, method, config, table.get((env_id, method), {}))
     flag = "" if recipe_name is None else f" --recipe {recipe_name}"
     title = method if recipe_name is None else f"{method} (recipe {recipe_name})"
@@ -423,7 +429,7 @@ def main(argv: list[str] | None = None) -> None:
         for row in t.itertuples(index=False):
             print("| " + " | ".join(str(v) for v in row) + " |")
         return
-    table = RECIPES if args.recipe is None else NAMED_RECIPES.get(args.recipe, {})
+    table = _recipe_table(args.recipe)
     envs = args.envs or sorted({e for e, _ in table}) or [""]
     methods = args.methods.split(",") if args.methods else covered_methods(envs, args.recipe)
     try:
