@@ -150,6 +150,7 @@ results: $(STAMP)
 	$(VPY) -m studies.paired results/auv_gamma_long_cert --base cac --other cac+cert
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_long_solo.toml --train-missing --workers 1
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_fast.toml --train-missing --workers 1
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_solo_epyc.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
