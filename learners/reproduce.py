@@ -17,7 +17,7 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
     python -m learners.reproduce                        # every recipe, 2 at a time
     python -m learners.reproduce --env safenav/Nav2D-v0 --methods cac,goal_only
     python -m learners.reproduce --recipe paper          # AUV2D's paper recipe, every method
-    python -m learners.reproduce --recipe gamma997       # AUV2D's CAC at gamma = 0.997
+    python -m learners.reproduce --recipe gamma997       # AUV2D at gamma = 0.997, every method
     python -m learners.reproduce --summary              # training cost of what is shipped
     python -m learners.reproduce --summary results/auv_small/policies \
         --recovery-window 800000:1000000                # + the guard's recovery share there
@@ -106,19 +106,24 @@ RECIPES: dict[tuple[str, str], dict] = {
 """The training configuration of every shipped policy of the default recipes (TrainConfig
 fields): the paper's recipe on Nav2D and CartPole, the DVL-annealed one on AUV2D."""
 
-# AUV2D's CAC at a certificate horizon of an episode (docs/auv2d_experiments.md, "A longer
+# AUV2D at a certificate horizon of an episode (docs/auv2d_experiments.md, "A longer
 # Stage 1 at gamma = 0.997"; studies/configs/auv_gamma_stage1_long.toml, auv_gamma_fresh.toml):
-# the DVL-annealed recipe with gamma = 0.997, the guard on the certificate's lower tail,
-# 2.0M env steps with a 600k Stage 1. Training seed 21 is the first seed of the study file
-# (not its best run); two update threads are an execution option that changes no number.
-_GAMMA997 = {**_DVL_ANNEALED, **_DVL_ANNEALED_METHOD["cac"], "seed": 21, "steps": 2_000_000,
-             "stage1_fraction": 0.3, "gamma": 0.997, "cert_tail": 0.1, "update_threads": 2}
+# the DVL-annealed recipe with gamma = 0.997, 2.0M env steps with a 600k Stage 1, and for
+# CAC the guard on the certificate's lower tail. Training seed 21 is the first seed of the
+# study file (not its best run); the baselines use the same seed and training, safety_only
+# the Stage-1 budget (600k). Two update threads are an execution option that changes no
+# number (for the single-critic methods it changes nothing at all).
+_GAMMA997_BASE = {**_DVL_ANNEALED, "seed": 21, "steps": 2_000_000, "stage1_fraction": 0.3,
+                  "gamma": 0.997, "update_threads": 2}
+_GAMMA997_METHOD = {"cac": {**_DVL_ANNEALED_METHOD["cac"], "cert_tail": 0.1},
+                    "unrestricted": _DVL_ANNEALED_METHOD["unrestricted"],
+                    "safety_only": {"steps": 600_000}}
 
 NAMED_RECIPES: dict[str, dict[tuple[str, str], dict]] = {
     # AUV2D's default before the DVL-annealed recipe replaced it (2026-12-16); the studies
     # that analyse it name it (`[recipes] "safenav/AUV2D-v0" = "paper"` in studies/configs).
     "paper": {(_AUV, m): _PAPER[(_AUV, m)] for m in METHODS},
-    "gamma997": {(_AUV, "cac"): _GAMMA997},
+    "gamma997": {(_AUV, m): {**_GAMMA997_BASE, **_GAMMA997_METHOD.get(m, {})} for m in METHODS},
 }
 """Recipes shipped beside the default ones, by name: (environment, method) -> TrainConfig
 fields; installed into ``learners/pretrained/<env>/<recipe>/<method>/`` and found with

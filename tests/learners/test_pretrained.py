@@ -135,6 +135,12 @@ def test_recipe_lookup_errors_name_what_exists():
     assert recipe(AUV, "cac", "paper") == {"seed": 0, "steps": 800_000, "num_envs": 32,
                                           "tau": 0.02}
     assert recipe(NAV, "cac").get("eval_env_kwargs") is None
+    # gamma997: the baselines share CAC's seed and training; safety_only gets Stage 1's budget
+    g = {m: recipe(AUV, m, "gamma997") for m in ("cac", "safety_only", "goal_only",
+                                                   "balanced", "unrestricted")}
+    assert {c["seed"] for c in g.values()} == {21} and {c["gamma"] for c in g.values()} == {0.997}
+    assert g["safety_only"]["steps"] == g["cac"]["stage1_fraction"] * g["cac"]["steps"]
+    assert "cert_tolerance" not in g["unrestricted"] and g["unrestricted"]["stage2_lr_final"] == 0
     with pytest.raises(ValueError, match=r"no recipe named 'nope'; named recipes: "
                        r"\['gamma997', 'paper'\]"):
         recipe(AUV, "cac", "nope")
@@ -144,15 +150,23 @@ def test_recipe_lookup_errors_name_what_exists():
         learners.pretrained(AUV, "cac", recipe="cac")
 
 
-def test_reproduce_trains_the_methods_a_recipe_covers_by_default():
+def test_reproduce_trains_the_methods_a_recipe_covers_by_default(monkeypatch):
+    from learners import reproduce
     from learners.config import METHODS
     from learners.reproduce import covered_methods, main
 
-    assert covered_methods([AUV], "gamma997") == ["cac"]
+    assert covered_methods([AUV], "gamma997") == list(METHODS)
     assert covered_methods([AUV], "paper") == list(METHODS)
     assert covered_methods([NAV, AUV]) == list(METHODS)
     with pytest.raises(SystemExit):  # the recipe has no Nav2D policy: an error, no training
         main(["--recipe", "gamma997", "--env", NAV])
+    # a recipe of one method trains that method alone
+    monkeypatch.setitem(reproduce.NAMED_RECIPES, "one",
+                        {(AUV, "goal_only"): recipe(AUV, "goal_only", "gamma997")})
+    assert covered_methods([AUV], "one") == ["goal_only"]
+    assert covered_methods([NAV], "one") == list(METHODS)  # none covered: the lookup says so
+    with pytest.raises(SystemExit):
+        main(["--recipe", "one", "--env", NAV])
 
 
 def test_recipe_command_lines_parse_back_to_the_config():
