@@ -62,6 +62,9 @@ results: $(STAMP)
 	$(VPY) -m studies.compare --config studies/configs/compare_auv_paper.toml --full \
 	    --out results/compare_auv500_paper
 	$(VPY) -m studies.collisions results/compare_auv500_paper
+	$(VPY) -m studies.compare --config studies/configs/compare_auv_gamma997.toml --full \
+	    --out results/compare_auv500_gamma997
+	$(VPY) -m studies.collisions results/compare_auv500_gamma997
 	$(VPY) -m studies.ablations --config studies/configs/auv_sensing.toml --train-missing
 	$(VPY) -m studies.collisions results/auv_sensing
 	$(VPY) -m studies.ablations --config studies/configs/auv_seeds.toml --train-missing
@@ -151,6 +154,8 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_long_solo.toml --train-missing --workers 1
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_fast.toml --train-missing --workers 1
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_solo_epyc.toml --train-missing --workers 1
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_epyc.toml --train-missing --workers 2
+	$(VPY) -m studies.seeds results/auv_gamma_epyc --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_epyc_runs
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
