@@ -36,11 +36,13 @@ bench: $(STAMP)
 	$(VPY) -m studies.bench_restricted
 
 # Retrain and reinstall every shipped policy (learners/pretrained/), two at a time: the
-# default recipes, then the named ones (learners.reproduce.NAMED_RECIPES).
+# default recipes, then the named ones (learners.reproduce.NAMED_RECIPES); gamma997's CAC
+# alone, as its shipped run was trained and timed.
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
 	$(VPY) -m learners.reproduce --recipe paper
-	$(VPY) -m learners.reproduce --recipe gamma997 --jobs 1
+	$(VPY) -m learners.reproduce --recipe gamma997 --methods cac --jobs 1
+	$(VPY) -m learners.reproduce --recipe gamma997 --methods unrestricted,goal_only,balanced,safety_only
 
 # The results of the README and docs/auv2d_experiments.md, command for command (each study
 # resumes if interrupted).
