@@ -112,7 +112,7 @@ fields): the paper's recipe on Nav2D and CartPole, the DVL-annealed one on AUV2D
 # CAC the guard on the certificate's lower tail. Training seed 21 is the first seed of the
 # study file (not its best run); the baselines use the same seed and training, safety_only
 # the Stage-1 budget (600k). Two update threads are an execution option that changes no
-# number (for the single-critic methods it changes nothing at all).
+# number (safety_only trains one critic, so for it they change nothing at all).
 _GAMMA997_BASE = {**_DVL_ANNEALED, "seed": 21, "steps": 2_000_000, "stage1_fraction": 0.3,
                   "gamma": 0.997, "update_threads": 2}
 _GAMMA997_METHOD = {"cac": {**_DVL_ANNEALED_METHOD["cac"], "cert_tail": 0.1},
