@@ -45,7 +45,7 @@ from controllers.policy import load_policy
 from learners.config import TrainConfig
 
 __all__ = ["average_policy", "averaging_window", "committee_policy", "run_config",
-           "run_policies"]
+           "run_policies", "run_stages"]
 
 _SNAPSHOT = re.compile(r"policy_(\d+)\.npz")
 
@@ -57,6 +57,24 @@ def run_config(run_dir: str | Path) -> dict:
         raise FileNotFoundError(f"{run_dir}: no config.json; pass a training run directory "
                                 "(the `out` of learners.train)")
     return json.loads(path.read_text())
+
+
+def run_stages(run_dir: str | Path) -> tuple[int, int]:
+    """``(Stage 2's first env step, the run's env steps)`` of a training run directory; 0
+    for the first when the method has no Stage 2. From ``config.json``, and from
+    ``summary.json`` where the run's Stage 1 ran beyond its planned end
+    (``TrainConfig.stage1_gate``; such a run's length is known only once it has ended)."""
+    config = run_config(run_dir)
+    s1 = TrainConfig.from_dict(config).stage2_start() or 0
+    total = int(config["steps"])
+    if config.get("stage1_gate") is not None:
+        path = Path(run_dir) / "summary.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{run_dir}: no summary.json; a run with stage1_gate "
+                                    "has its stage boundary there, once it has finished")
+        extra = int(json.loads(path.read_text())["stage1_env_steps"]) - s1
+        s1, total = s1 + extra, total + extra
+    return s1, total
 
 
 def run_policies(run_dir: str | Path) -> list[tuple[int, Path]]:
@@ -82,10 +100,8 @@ def averaging_window(run_dir: str | Path, last_fraction: float = 0.25) -> list[t
     run_dir = Path(run_dir)
     if not 0.0 < last_fraction <= 1.0:
         raise ValueError(f"last_fraction must be in (0, 1], got {last_fraction}")
-    config = run_config(run_dir)
-    total = int(config["steps"])
+    s1, total = run_stages(run_dir)
     start = round(total * (1.0 - last_fraction))
-    s1 = TrainConfig.from_dict(config).stage2_start() or 0
     if start < s1:
         raise ValueError(f"the last {last_fraction:g} of {total:,} env steps starts at "
                          f"{start:,}, inside Stage 1 (which ends at {s1:,}); choose "

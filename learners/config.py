@@ -66,6 +66,24 @@ class TrainConfig:
     """Environment steps in total (all stages, all parallel environments)."""
     stage1_fraction: float = 0.5
     """Two-stage methods: the fraction of `steps` spent in Stage 1."""
+    stage1_gate: float | None = None
+    """Two-stage methods: end Stage 1 on progress toward the goal, not on the clock alone.
+
+    None (the default): Stage 1 ends after ``stage1_fraction * steps`` env steps. A rate
+    ``s`` in (0, 1]: at that point Stage 1 goes on, one batched env step at a time, while
+    the success rate of the training episodes that ended in the last
+    ``stage1_gate_window`` env steps is below ``s``, for at most ``stage1_gate_max_steps``
+    more env steps. Stage 2 then runs its planned ``steps - stage1_fraction * steps`` env
+    steps, so the run grows by the extension (its anneal, guards and deadlines all move
+    with it). Stage 1's reward has no goal term, so a Stage-1 policy reaches the goal only
+    on the way somewhere safe; this asks Stage 1 to end in a policy that sometimes does.
+    The extension and the rate it ended on are in ``summary.json`` (``stage1_env_steps``,
+    ``stage1_gate_rate``) and the checkpoint; the policy at Stage 1's end is written as
+    ``policy_stage1.npz``."""
+    stage1_gate_window: int = 150_000
+    """With ``stage1_gate``: env steps over which its success rate is measured."""
+    stage1_gate_max_steps: int = 0
+    """With ``stage1_gate``: the most env steps Stage 1 may run beyond its planned end."""
     num_envs: int = 8
     """Parallel environments in the batched collector."""
     updates_per_step: float = 2.0
@@ -334,6 +352,23 @@ class TrainConfig:
                 and 0.0 < self.stage2_anneal_gate <= 1.0 and self.stage2_lr_final is not None):
             fail("stage2_anneal_gate", "must be None or a success rate in (0, 1], and needs "
                  "stage2_lr_final (it says when that anneal starts)")
+        if self.stage1_gate is not None and not (
+                isinstance(self.stage1_gate, int | float)
+                and not isinstance(self.stage1_gate, bool)
+                and 0.0 < self.stage1_gate <= 1.0 and self.two_stage):
+            fail("stage1_gate", "must be None or a success rate in (0, 1], and applies to "
+                 f"the two-stage methods {TWO_STAGE} (the others have no Stage 1 to end)")
+        for name in ("stage1_gate_window", "stage1_gate_max_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                fail(name, "must be a non-negative integer (env steps)")
+        if self.stage1_gate is not None and not (
+                self.stage1_gate_window > 0 and self.stage1_gate_max_steps > 0):
+            fail("stage1_gate", "needs stage1_gate_window > 0 and stage1_gate_max_steps > 0 "
+                 "(how long to measure, and how far Stage 1 may run on)")
+        if self.stage1_gate is None and self.stage1_gate_max_steps:
+            fail("stage1_gate_max_steps", "applies with stage1_gate (without it Stage 1 "
+                 "ends on the clock)")
         s2 = dict(self.stage_steps()).get("stage2", 0)  # 0 for the single-stage methods
         if isinstance(self.stage2_anneal_min_steps, bool) or not (
                 isinstance(self.stage2_anneal_min_steps, int)
@@ -366,7 +401,9 @@ class TrainConfig:
         return [("stage1", s1), ("stage2", self.steps - s1)]
 
     def stage2_start(self) -> int | None:
-        """Env steps at which Stage 2 starts, or None when the method has no Stage 2."""
+        """Env steps at which Stage 2 starts, or None when the method has no Stage 2: as
+        planned; a run with ``stage1_gate`` may start it later (its ``summary.json``, read by
+        :func:`learners.averaging.run_stages`)."""
         phases = self.stage_steps()
         return phases[0][1] if phases[-1][0] == "stage2" else None
 

@@ -304,7 +304,9 @@ def summary_table(root: Path = PRETRAINED_DIR,
     folder, whose rows name the run's directory). A summary without a wall time reads NaN
     there. ``recovery_window = (start, end)`` adds the guard's recovery share over the
     Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`). Runs with
-    ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at.
+    ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at;
+    runs with ``stage1_gate`` add ``S1 env steps`` and ``S1 gate rate``, where their Stage 1
+    ended and the gate's success rate then.
     A table with a run on two update threads (``TrainConfig.update_threads``) gets a
     ``threads`` column, torch threads / update threads of each run, to read its wall time by;
     a table of runs from more than one recorded CPU (``summary.json``'s ``host``) a ``cpu``
@@ -330,6 +332,10 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
                         if "stage2_anneal_start" in s else {}),
+                     # TrainConfig.stage1_gate runs: where Stage 1 ended, and its gate rate
+                     **({"S1 env steps": s["stage1_env_steps"],
+                         "S1 gate rate": _round(s["stage1_gate_rate"], 3)}
+                        if "stage1_env_steps" in s else {}),
                      "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1)),
                      "cpu": (s.get("host") or {}).get("cpu", "not recorded")})
     two_update_threads = any(r["threads"][1] != 1 for r in rows)

@@ -194,7 +194,13 @@ class Trainer:
         # The training episodes' collision rate at the end of Stage 1 (collision_guard).
         self.collision_ref = math.nan
         self.anneal_start = math.nan  # env step of stage2_anneal_gate's start (NaN: not yet)
-        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps), self.obs_dim, self.act_dim)
+        # TrainConfig.stage1_gate: env steps Stage 1 ran beyond its planned end, and the
+        # (env step, success) of the training episodes that ended in the gate's window.
+        self.stage1_extra = 0
+        self._gate_episodes: collections.deque = collections.deque()
+        self.stage1_end_rate = math.nan  # the gate's rate when Stage 1 ended
+        self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps + cfg.stage1_gate_max_steps),
+                                   self.obs_dim, self.act_dim)
 
         self.env_step = 0
         self.updates = 0
@@ -279,6 +285,8 @@ class Trainer:
             self._episodes.append(
                 (int(outcome[i]), ep["r1"][i], ep["r2"][i], ep["r_dense"][i], ep["len"][i])
             )
+            if self.cfg.stage1_gate is not None and self.phase == "stage1":
+                self._gate_episodes.append((self.env_step, int(outcome[i] == _SUCCESS)))
             self.n_episodes += 1
             for v in ep.values():
                 v[i] = 0.0
@@ -308,6 +316,40 @@ class Trainer:
             "collision_rate": float(np.mean(e[:, 0] == _COLLISION)),
             "timeout_rate": float(np.mean(e[:, 0] == _TIMEOUT)),
         }
+
+    def stage1_gate_rate(self) -> float:
+        """``stage1_gate``'s statistic: the success rate of the training episodes that ended
+        in the last ``stage1_gate_window`` env steps (NaN when none did)."""
+        while (self._gate_episodes
+               and self._gate_episodes[0][0] < self.env_step - self.cfg.stage1_gate_window):
+            self._gate_episodes.popleft()
+        if not self._gate_episodes:
+            return math.nan
+        return float(np.mean([ok for _, ok in self._gate_episodes]))
+
+    def _extend_stage1(self) -> bool:
+        """At (or past) Stage 1's planned end: run one more batched env step of Stage 1?
+        Yes while ``stage1_gate``'s rate is below the gate and the extension is under
+        ``stage1_gate_max_steps``; the extension is counted in ``stage1_extra``."""
+        cfg = self.cfg
+        if (cfg.stage1_gate is None or self.phase != "stage1"
+                or self.stage1_extra >= cfg.stage1_gate_max_steps):
+            return False
+        rate = self.stage1_gate_rate()
+        if not math.isnan(rate) and rate >= cfg.stage1_gate:
+            return False
+        self.stage1_extra += cfg.num_envs
+        return True
+
+    @property
+    def total_steps(self) -> int:
+        """The run's env steps: ``steps``, plus Stage 1's extension under ``stage1_gate``."""
+        return self.cfg.steps + self.stage1_extra
+
+    def stage2_begin(self) -> int | None:
+        """Env step at which Stage 2 starts (planned, plus any Stage-1 extension so far)."""
+        start = self.cfg.stage2_start()
+        return None if start is None else start + self.stage1_extra
 
     # -- targets --------------------------------------------------------------------------------
     def _tensors(self, b: Batch) -> dict[str, torch.Tensor]:
@@ -584,7 +626,8 @@ class Trainer:
         cfg = self.cfg
         if cfg.stage2_anneal_gate is None or not math.isnan(self.anneal_start):
             return
-        deadline = cfg.steps - cfg.stage2_anneal_min_steps if cfg.stage2_anneal_min_steps else None
+        deadline = (self.total_steps - cfg.stage2_anneal_min_steps
+                    if cfg.stage2_anneal_min_steps else None)
         if deadline is not None and self.env_step >= deadline:
             self.anneal_start = float(self.env_step)
         elif self._episodes and self.episode_stats()["success_rate"] >= cfg.stage2_anneal_gate:
@@ -601,12 +644,13 @@ class Trainer:
         if cfg.stage2_lr_final is None:
             return cfg.stage2_lr
         if cfg.stage2_anneal_gate is None:
-            start = cfg.stage2_start()
+            start = self.stage2_begin()
         elif math.isnan(self.anneal_start):
             return cfg.stage2_lr
         else:
             start = int(self.anneal_start)
-        frac = min(max((self.env_step - start) / max(cfg.steps - start, 1), 0.0), 1.0)
+        end = self.total_steps
+        frac = min(max((self.env_step - start) / max(end - start, 1), 0.0), 1.0)
         return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
 
     # -- the loop -------------------------------------------------------------------------------
@@ -656,7 +700,8 @@ class Trainer:
                     for _ in range(cfg.stage2_critic_warmup):
                         self._emit(self.update(actor=False), writer, rows)
                     self.stage2_warm = True
-                while self.env_step < ends[self.phase_index]:
+                while (self.env_step < ends[self.phase_index] + self.stage1_extra
+                       or self._extend_stage1()):
                     self.collect(first and self.env_step < cfg.learning_starts)
                     if bar is not None:
                         bar.update(cfg.num_envs)
@@ -688,6 +733,11 @@ class Trainer:
                         log_file.flush()
                         save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=True)
                         next_ckpt += every
+                if phase == "stage1" and cfg.stage1_gate is not None:
+                    self.stage1_end_rate = self.stage1_gate_rate()
+                    if self.out_dir is not None:
+                        export_policy(self, self.out_dir / "policy_stage1.npz",
+                                      command=self.command)
         finally:
             if bar is not None:
                 bar.close()
@@ -707,6 +757,9 @@ class Trainer:
             **self.episode_stats(),
             **({"stage2_anneal_start": None if math.isnan(self.anneal_start)
                 else int(self.anneal_start)} if cfg.stage2_anneal_gate is not None else {}),
+            **({"stage1_env_steps": self.stage2_begin(),
+                "stage1_gate_rate": self.stage1_end_rate}
+               if cfg.stage1_gate is not None else {}),
             "host": host_info(),  # what decides the arithmetic: the CPU and torch's kernels
         }
         if self.out_dir is not None:
@@ -754,10 +807,12 @@ class Trainer:
                 "the checkpoint's config differs from this trainer's (beyond "
                 "`steps`); resume with the same configuration"
             )
-        if st["env_step"] > self.cfg.steps:
+        extra = int(st.get("stage1_extra", 0))  # stage1_gate's extension of Stage 1
+        if st["env_step"] > self.cfg.steps + extra:
             raise ValueError(
                 f"the checkpoint is at {st['env_step']} env steps, beyond "
                 f"TrainConfig.steps = {self.cfg.steps}"
+                + (f" plus Stage 1's extension of {extra}" if extra else "")
             )
         finished = st["phase_index"]  # the stages before this one are over
         if saved.stage_steps()[:finished] != self.cfg.stage_steps()[:finished]:
@@ -783,6 +838,10 @@ class Trainer:
         self.cert_ref = float(st.get("cert_ref", math.nan))
         self.collision_ref = float(st.get("collision_ref", math.nan))
         self.anneal_start = float(st.get("anneal_start", math.nan))
+        self.stage1_extra = extra
+        self.stage1_end_rate = float(st.get("stage1_end_rate", math.nan))
+        self._gate_episodes.clear()
+        self._gate_episodes.extend((int(a), int(b)) for a, b in st.get("gate_episodes", []))
         self.env_step, self.updates = int(st["env_step"]), int(st["updates"])
         self.phase_index, self.n_episodes = int(st["phase_index"]), int(st["n_episodes"])
         self.stage2_warm = bool(st["stage2_warm"])

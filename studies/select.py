@@ -82,9 +82,13 @@ def _run_config(run_dir: Path) -> dict:
 def stage1_steps(run_dir: str | Path) -> int:
     """Env steps of the run's Stage 1 when a Stage 2 follows it (cac, unrestricted), else 0:
     a two-stage method's deployed policy is one its Stage 2 trained."""
-    from learners.config import TrainConfig
+    from learners.averaging import run_stages
 
-    return TrainConfig.from_dict(_run_config(Path(run_dir))).stage2_start() or 0
+    _run_config(Path(run_dir))  # a clear StudyError where there is no config.json
+    try:
+        return run_stages(run_dir)[0]
+    except FileNotFoundError as e:
+        raise StudyError(str(e)) from None
 
 
 def candidates(run_dir: str | Path, after: int | None = None) -> list[tuple[int, Path]]:

@@ -247,6 +247,15 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     t = summary_table(tmp_path / "policies")
     assert list(t.run) == ["v1/cac", "v2/cac"]
     assert np.isnan(t["S2 anneal start"].iloc[0]) and t["S2 anneal start"].iloc[1] == 123_456
+    assert "S1 env steps" not in t  # no run with stage1_gate
+    s1_gated = tmp_path / "gate" / "v3" / "cac"
+    shutil.copytree(run, s1_gated)
+    shutil.copytree(run, tmp_path / "gate" / "v1" / "cac")
+    (s1_gated / "summary.json").write_text(json.dumps(
+        {**s, "stage1_env_steps": 650_000, "stage1_gate_rate": 0.05123}))
+    g = summary_table(tmp_path / "gate").set_index("run")
+    assert g.loc["v3/cac", "S1 env steps"] == 650_000
+    assert g.loc["v3/cac", "S1 gate rate"] == 0.051 and np.isnan(g.loc["v1/cac", "S1 env steps"])
     assert "threads" not in t  # every run on one update thread
     cfg = json.loads((gated / "config.json").read_text())
     (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2}))

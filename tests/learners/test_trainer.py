@@ -746,3 +746,84 @@ def test_recovery_step_stage1_trains_with_cert_recent(monkeypatch):
     assert len(s2) > 0 and (s2["recovery"] == 1).all()
     assert set(s2["restricted_status"]) == {"recovery"}
     assert all(torch.isfinite(p).all() for p in tr.actor.parameters())
+
+
+def test_stage1_gate_extends_stage1_until_the_window_success_reaches_it():
+    """stage1_gate: past Stage 1's planned end, one more batched step while the success
+    rate of the episodes that ended in the last stage1_gate_window env steps is below the
+    gate (or no episode ended there), up to stage1_gate_max_steps; Stage 2's length, the
+    anneal and the run's end move with the extension."""
+    tr = _trainer(stage1_gate=0.5, stage1_gate_window=1000, stage1_gate_max_steps=64,
+                  stage2_lr=1e-3, stage2_lr_final=0.0)  # steps=4000, Stage 2 from 2000
+    assert tr.phase == "stage1" and math.isnan(tr.stage1_gate_rate())
+    tr.env_step = 2000
+    assert tr._extend_stage1() and tr.stage1_extra == 8  # no episode in the window
+    tr._gate_episodes.extend([(500, 1)] * 9 + [(1200, 1), (1500, 0), (1900, 0)])
+    assert tr.stage1_gate_rate() == pytest.approx(1 / 3)  # the nine at 500 fell out
+    assert len(tr._gate_episodes) == 3
+    assert tr._extend_stage1() and tr.stage1_extra == 16
+    tr._gate_episodes.append((2010, 1))  # 2 of 4: the gate is reached
+    assert not tr._extend_stage1() and tr.stage1_extra == 16
+    tr._gate_episodes.append((2020, 0))  # 2 of 5, below again, but the cap binds
+    tr.stage1_extra = 64
+    assert not tr._extend_stage1()
+    assert tr.total_steps == 4064 and tr.stage2_begin() == 2064
+    tr.phase_index, tr.env_step = 1, 3064  # half of the moved Stage 2
+    assert tr.stage2_step_size() == pytest.approx(5e-4)
+    assert not tr._extend_stage1()  # Stage 2 never extends
+
+
+def test_stage1_gate_run_trains_its_stage2_after_the_extension(tmp_path):
+    """A gate no run can reach: Stage 1 runs its planned 800 env steps plus the cap, Stage 2
+    its planned 800; the first 800 steps are those of the same run without a gate (Stage 1
+    does not read the gate before its planned end); the end of Stage 1 is exported, in
+    summary.json, and what studies.select and learners.averaging read as the boundary."""
+    from controllers.policy import load_policy
+    from learners.averaging import run_stages
+    from studies.select import stage1_steps
+
+    kw = dict(env=ENV, method="cac", seed=3, steps=1600, progress=False, learning_starts=400,
+              stage2_critic_warmup=10, updates_per_step=0.5, **SMALL)
+    gated = learners.train(out=tmp_path, stage1_gate=1.0, stage1_gate_max_steps=240,
+                           stage1_gate_window=400, **kw)
+    assert gated["env_steps"] == 1840 and gated["stage1_env_steps"] == 1040
+    assert 0.0 <= gated["stage1_gate_rate"] < 1.0 or math.isnan(gated["stage1_gate_rate"])
+    log = pd.read_csv(tmp_path / "log.csv")
+    s1, s2 = log[log.stage == "stage1"], log[log.stage == "stage2"]
+    # Stage 2's critic warm-up updates log at its first env step, 1040
+    assert s1.env_step.max() <= 1040 == s2.env_step.min() and s2.env_step.max() > 1800
+    assert load_policy(tmp_path / "policy_stage1.npz")[1]["env_steps"] == 1040
+    assert run_stages(tmp_path) == (1040, 1840) and stage1_steps(tmp_path) == 1040
+    plain = pd.DataFrame(learners.train(out=None, **kw)["log"])
+    cols = ["update", "env_step", "q1_loss", "actor_loss", "alpha", "success_rate"]
+
+    def first(d):  # the rows of the planned Stage 1
+        return d[(d.stage == "stage1") & (d.env_step <= 800)][cols].reset_index(drop=True)
+
+    assert len(first(log)) > 10
+    pd.testing.assert_frame_equal(first(log), first(plain), check_dtype=False)
+
+
+def test_stage1_gate_state_survives_a_checkpoint_and_is_validated(tmp_path):
+    from learners.checkpoint import save_checkpoint
+
+    kw = dict(stage1_gate=0.1, stage1_gate_max_steps=400, stage1_gate_window=500)
+    tr = _trainer(**kw)
+    tr.env_step, tr.stage1_extra, tr.stage1_end_rate = 2100, 100, 0.05
+    tr._gate_episodes.extend([(1700, 0), (2050, 1)])
+    save_checkpoint(tr, tmp_path / "checkpoint.pt", replay=True)
+    fresh = _trainer(**kw)
+    fresh.resume(tmp_path / "checkpoint.pt")
+    assert (fresh.env_step, fresh.stage1_extra, fresh.stage1_end_rate) == (2100, 100, 0.05)
+    assert list(fresh._gate_episodes) == [(1700, 0), (2050, 1)]
+    for bad in (dict(method="safety_only", stage1_gate=0.1, stage1_gate_max_steps=10),
+                dict(method="balanced", stage1_gate=0.1, stage1_gate_max_steps=10),
+                dict(stage1_gate=0.0, stage1_gate_max_steps=10),
+                dict(stage1_gate=1.5, stage1_gate_max_steps=10),
+                dict(stage1_gate=True, stage1_gate_max_steps=10),
+                dict(stage1_gate=0.1),  # no room to extend
+                dict(stage1_gate=0.1, stage1_gate_max_steps=10, stage1_gate_window=0)):
+        with pytest.raises(ValueError, match="stage1_gate"):
+            TrainConfig(env_id=ENV, **{"method": "cac", **bad})
+    with pytest.raises(ValueError, match="stage1_gate_max_steps"):
+        TrainConfig(env_id=ENV, method="cac", stage1_gate_max_steps=10)
