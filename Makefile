@@ -162,9 +162,13 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_gamma_solo_epyc2 --variant '^seed \d+, alone, 2 update threads$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_solo_epyc2_runs
 	$(VPY) -m studies.collisions results/auv_gamma_solo_epyc2
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_solo_epyc3.toml --train-missing --workers 1
-	$(VPY) -m studies.seeds results/auv_gamma_stage1_long results/auv_gamma_fresh results/auv_gamma_solo_epyc results/auv_gamma_epyc results/auv_gamma_solo_epyc2 results/auv_gamma_solo_epyc3 --variant '^seed \d+(, alone, 2 update threads)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_all_hosts_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_noguard.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_noguard
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_prospect_solo.toml --train-missing --workers 1
+	$(VPY) -m studies.collisions results/auv_gamma_prospect_solo
+	$(VPY) -m studies.seeds results/auv_gamma_stage1_long results/auv_gamma_fresh results/auv_gamma_solo_epyc results/auv_gamma_epyc results/auv_gamma_solo_epyc2 results/auv_gamma_solo_epyc3 results/auv_gamma_prospect_solo --variant '^seed \d+(, alone, 2 update threads)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_all_hosts_runs
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_gate.toml --train-missing --workers 1
+	$(VPY) -m studies.collisions results/auv_gamma_stage1_gate
 	$(VPY) -m studies.collisions results/auv_anneal_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert_tune.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_cert.toml --workers 2
