@@ -65,9 +65,9 @@ def run_stages(run_dir: str | Path) -> tuple[int, int]:
     ``summary.json`` where the run's Stage 1 ran beyond its planned end
     (``TrainConfig.stage1_gate``; such a run's length is known only once it has ended)."""
     config = run_config(run_dir)
-    s1 = TrainConfig.from_dict(config).stage2_start() or 0
-    total = int(config["steps"])
-    if config.get("stage1_gate") is not None:
+    cfg = TrainConfig.from_dict(config)
+    s1, total = cfg.stage2_start() or 0, cfg.steps
+    if cfg.stage1_gate is not None:
         path = Path(run_dir) / "summary.json"
         if not path.is_file():
             raise FileNotFoundError(f"{run_dir}: no summary.json; a run with stage1_gate "
