@@ -84,8 +84,7 @@ def stage1_steps(run_dir: str | Path) -> int:
     a two-stage method's deployed policy is one its Stage 2 trained."""
     from learners.averaging import run_stages
 
-    _run_config(Path(run_dir))  # a clear StudyError where there is no config.json
-    try:
+    try:  # no config.json, or a stage1_gate run without its summary.json
         return run_stages(run_dir)[0]
     except FileNotFoundError as e:
         raise StudyError(str(e)) from None
