@@ -191,6 +191,15 @@ class TrainConfig:
     """With ``stage2_anneal_gate``: the anneal starts at the latest this many env steps
     before the run's end, so that it always lasts at least that long (0: only the gate
     starts it, and a run that never reaches the gate ends at ``stage2_lr``)."""
+    stage2_lr_warmup: int = 0
+    """Stage 2: ramp the actor step size linearly from 0 at Stage 2's first env step to
+    its schedule's value (``stage2_lr``, or the ``stage2_lr_final`` anneal) over this many
+    env steps (0: no ramp, the full step from the first update). RMSprop's step has about
+    the same length per coordinate however noisy the task gradient is, and Stage 2's
+    first actor steps follow a task critic trained for ``stage2_critic_warmup`` updates on
+    Stage-1 data only; the ramp keeps those first steps short while both critics learn
+    from the new policy's transitions (cf. the learning-rate warm-up of adaptive
+    optimisers). Logged as ``step_size``."""
     rmsprop_decay: float = 0.99
     """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
     rmsprop_eps: float = 1e-8
@@ -378,6 +387,10 @@ class TrainConfig:
         if self.stage2_anneal_min_steps and self.stage2_anneal_gate is None:
             fail("stage2_anneal_min_steps", "applies with stage2_anneal_gate (without it the "
                  "anneal spans all of Stage 2)")
+        if isinstance(self.stage2_lr_warmup, bool) or not (
+                isinstance(self.stage2_lr_warmup, int) and 0 <= self.stage2_lr_warmup <= s2):
+            fail("stage2_lr_warmup", f"must be an integer in [0, {s2}] (Stage 2's env steps;"
+                 " the single-stage methods have none)")
         if self.stage2_step not in ("rmsprop", "sgd"):
             fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
         if not 0.0 <= self.rmsprop_decay < 1.0:

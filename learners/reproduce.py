@@ -21,6 +21,8 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
     python -m learners.reproduce --summary              # training cost of what is shipped
     python -m learners.reproduce --summary results/auv_small/policies \
         --recovery-window 800000:1000000                # + the guard's recovery share there
+    python -m learners.reproduce --blocks RUN_DIR --block-size 10000 --max-block 20 \
+        --columns collision_rate,success_rate  # a log in env-step blocks from Stage 2's start
 """
 
 from __future__ import annotations
@@ -372,6 +374,64 @@ def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
     return round(float(flags.mean()), 2) if len(flags) else float("nan")
 
 
+BLOCK_COLUMNS = ("success_rate", "collision_rate", "recovery", "entropy", "alpha",
+                 "cert_policy")
+
+
+def block_table(log: pd.DataFrame, block: int = 100_000,
+                columns: tuple[str, ...] | list[str] = BLOCK_COLUMNS,
+                max_block: int | None = None) -> pd.DataFrame:
+    """A training log in env-step blocks counted from Stage 2's first env step: the mean of
+    each of ``columns`` over the log rows of each block (for a training-episode column,
+    the mean over the updates of its moving window, as ``log.csv`` holds it).
+
+    Row ``k`` covers ``S2 + k * block <= env_step < S2 + (k + 1) * block``, where ``S2`` is
+    the first env step of a Stage-2 row (Stage 2 of a ``stage1_gate`` run starts where its
+    gate let it); a single-stage run, or one still in Stage 1, counts from env step 0. The
+    index is the block's first env step from Stage 2 (``"S2+200k"``, ``"S2-100k"``; for a
+    single-stage run the block's first env step, ``"200k"``), with
+    ``env steps`` the block's absolute first env step and ``rows`` its number of log rows.
+    ``max_block = K`` keeps the blocks before ``S2 + K * block``. A column the log does not
+    have (``recovery`` without a guard) reads NaN; a name that is no column of any
+    training log is refused."""
+    from learners.trainer import LOG_COLUMNS
+
+    if block <= 0:
+        raise ValueError(f"block must be a positive number of env steps, got {block}")
+    unknown = [c for c in columns if c not in LOG_COLUMNS]
+    if unknown:
+        raise ValueError(f"{unknown} are not log.csv columns; pick from {list(LOG_COLUMNS)}")
+    s2 = log.env_step[log.stage == "stage2"]
+    origin = int(s2.min()) if len(s2) else 0
+    k = (log.env_step - origin) // block
+    if max_block is not None:
+        log, k = log[k < max_block], k[k < max_block]
+    out = log.reindex(columns=list(columns)).astype(float).groupby(k).mean()
+    out.insert(0, "rows", log.groupby(k).size())
+    out.insert(0, "env steps", origin + out.index * block)
+
+    def steps(n: int) -> str:  # in thousands when the block is: "200k", "1,200k"; or "250"
+        return f"{n // 1000:,}k" if block % 1000 == 0 else f"{n:,}"
+
+    def label(i: int) -> str:
+        off = i * block
+        return f"S2{'+' if off >= 0 else '-'}{steps(abs(off))}" if len(s2) else steps(off)
+
+    out.index = [label(int(i)) for i in out.index]
+    return out
+
+
+def format_blocks(run: Path, table: pd.DataFrame, digits: int = 3) -> str:
+    """A :func:`block_table` as a markdown table headed by its run directory."""
+    cols = list(table.columns)
+    lines = [f"{run}", "", "| block | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name, row in table.iterrows():
+        cells = [f"{int(row[c]):,}" if c in ("env steps", "rows")
+                 else ("" if row[c] != row[c] else f"{row[c]:.{digits}f}") for c in cols]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def parse_window(text: str) -> tuple[int, int]:
     """``"800000:1000000"`` -> ``(800000, 1000000)``; a clear error otherwise."""
     start, sep, end = text.partition(":")
@@ -427,9 +487,32 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--recovery-window", type=parse_window, default=None, metavar="START:END",
                     help="with --summary: add the certificate guard's recovery share over "
                     "the Stage-2 log rows with START <= env step < END")
+    ap.add_argument("--blocks", nargs="+", type=Path, default=None, metavar="RUN",
+                    help="print each run's log.csv in env-step blocks from Stage 2's start "
+                    "(the mean of --columns per block) and exit")
+    ap.add_argument("--block-size", type=int, default=100_000, metavar="STEPS",
+                    help="with --blocks: env steps per block (default 100000)")
+    ap.add_argument("--columns", default=",".join(BLOCK_COLUMNS),
+                    help="with --blocks: comma-separated log.csv columns (default: "
+                    f"{','.join(BLOCK_COLUMNS)})")
+    ap.add_argument("--max-block", type=int, default=None, metavar="K",
+                    help="with --blocks: only the blocks before S2 + K * block-size")
     args = ap.parse_args(argv)
     if args.recovery_window is not None and args.summary is None:
         ap.error("--recovery-window needs --summary")
+    if args.blocks is not None:
+        cols = [c.strip() for c in args.columns.split(",") if c.strip()]
+        for run in args.blocks:
+            f = run / "log.csv"
+            if not f.is_file():
+                ap.error(f"{f} does not exist: --blocks takes run directories (each holding "
+                         "the log.csv its training wrote)")
+            try:
+                t = block_table(read_log(f), args.block_size, cols, args.max_block)
+            except ValueError as e:
+                ap.error(str(e))
+            print(format_blocks(run, t) + "\n")
+        return
     if args.compare is not None:
         for k, v in compare_runs(*args.compare).items():
             print(f"{k}: {v}")

@@ -617,7 +617,8 @@ class Trainer:
             "cert_policy": cert_policy,
             **({"recovery": int(recovery)}
                if cfg.cert_tolerance is not None or cfg.collision_guard is not None else {}),
-            **({"step_size": lr} if cfg.stage2_lr_final is not None else {}),
+            **({"step_size": lr}
+               if cfg.stage2_lr_final is not None or cfg.stage2_lr_warmup else {}),
         }
 
     def _check_anneal_gate(self) -> None:
@@ -638,20 +639,26 @@ class Trainer:
         ``stage2_lr_final`` the linear interpolation from ``stage2_lr`` at the anneal's
         start to ``stage2_lr_final`` at ``steps``. The anneal starts at Stage 2's first env
         step, or with ``stage2_anneal_gate`` where :meth:`_check_anneal_gate` latched it
-        (``stage2_lr`` until then). A function of the env step and that latch, both in the
-        checkpoint, so a resumed run continues the same schedule."""
+        (``stage2_lr`` until then). With ``stage2_lr_warmup`` that value times the ramp
+        ``min(1, (env_step - S2) / stage2_lr_warmup)`` from Stage 2's first env step ``S2``.
+        A function of the env step and that latch, both in the checkpoint, so a resumed run
+        continues the same schedule."""
         cfg = self.cfg
+        ramp = 1.0
+        if cfg.stage2_lr_warmup:
+            ramp = min(max((self.env_step - self.stage2_begin()) / cfg.stage2_lr_warmup, 0.0),
+                       1.0)
         if cfg.stage2_lr_final is None:
-            return cfg.stage2_lr
+            return ramp * cfg.stage2_lr
         if cfg.stage2_anneal_gate is None:
             start = self.stage2_begin()
         elif math.isnan(self.anneal_start):
-            return cfg.stage2_lr
+            return ramp * cfg.stage2_lr
         else:
             start = int(self.anneal_start)
         end = self.total_steps
         frac = min(max((self.env_step - start) / max(end - start, 1), 0.0), 1.0)
-        return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
+        return ramp * (cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr))
 
     # -- the loop -------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:

@@ -298,6 +298,38 @@ def test_recovery_share_over_an_env_step_window():
             parse_window(bad)
 
 
+def test_block_table_counts_blocks_from_stage2s_start(tmp_path, capsys):
+    from learners.reproduce import block_table, main
+
+    log = pd.DataFrame({"update": range(1, 9), "stage": ["stage1"] * 3 + ["stage2"] * 5,
+                        "env_step": [100, 200, 300, 350, 400, 450, 500, 650],
+                        "collision_rate": [0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 0.2, 0.4],
+                        "recovery": [None, None, None, 1, 0, 0, 1, 1]})
+    t = block_table(log, block=100, columns=["collision_rate", "recovery"])
+    # Stage 2 starts at env step 350; the blocks are [350 + 100 k, 350 + 100 (k + 1))
+    assert list(t.index) == ["S2-300", "S2-200", "S2-100", "S2+0", "S2+100", "S2+300"]
+    assert list(t["env steps"]) == [50, 150, 250, 350, 450, 650]
+    assert list(t["rows"]) == [1, 1, 1, 2, 2, 1]
+    np.testing.assert_allclose(t["collision_rate"], [0.1, 0.2, 0.3, 0.6, 0.55, 0.4])
+    assert t["recovery"].iloc[:3].isna().all()
+    np.testing.assert_allclose(t["recovery"].iloc[3:], [0.5, 0.5, 1.0])
+    assert list(block_table(log, 100, ["collision_rate"], max_block=1).index)[-1] == "S2+0"
+    assert list(block_table(log, 100_000, ["collision_rate"]).index) == ["S2-100k", "S2+0k"]
+    single = block_table(log.assign(stage="single"), 200, ["collision_rate"])
+    assert list(single["env steps"]) == [0, 200, 400, 600]
+    assert list(single.index) == ["0", "200", "400", "600"]
+    with pytest.raises(ValueError, match=r"not log\.csv columns"):
+        block_table(log, 100, ["collisions"])
+    with pytest.raises(ValueError, match="positive"):
+        block_table(log, 0)
+    log.to_csv(tmp_path / "log.csv", index=False)
+    main(["--blocks", str(tmp_path), "--block-size", "100", "--columns", "collision_rate"])
+    out = capsys.readouterr().out
+    assert "| S2+0 | 350 | 2 | 0.600 |" in out
+    with pytest.raises(SystemExit):
+        main(["--blocks", str(tmp_path / "missing")])
+
+
 def test_read_log_types_the_stage2_status_column_without_guessing(tmp_path):
     # Stage 1 leaves `restricted_status` empty for a long stretch: pandas' chunked type
     # guessing would see floats first, then text (and warn); read_log reads it as text.

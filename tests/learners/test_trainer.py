@@ -483,6 +483,40 @@ def test_resume_restores_the_actor_ema(tmp_path):
     assert any(not np.array_equal(after[k], before[k]) for k in before)
 
 
+def test_stage2_lr_warmup_ramps_the_step_size_from_zero_at_stage2s_start():
+    """stage2_lr_warmup: the Stage-2 step size is the schedule's value times
+    min(1, (env_step - S2) / warmup); logged, it scales the step, and Stage 1 is untouched."""
+    lr0, steps, warm = 3e-4, 1600, 400
+    start = round(steps * 0.5)  # _stage2_log's default stage1_fraction
+    log = _stage2_log(stage2_lr=lr0, stage2_lr_warmup=warm)
+    expected = lr0 * np.clip((log["env_step"] - start) / warm, 0.0, 1.0)
+    np.testing.assert_allclose(log["step_size"], expected, rtol=1e-12, atol=1e-18)
+    assert log["step_size"].iloc[-1] == lr0 and log["step_size"].iloc[0] < 0.1 * lr0
+    # with the anneal: the product of the two
+    both = _stage2_log(stage2_lr=lr0, stage2_lr_final=0.0, stage2_lr_warmup=warm)
+    anneal = lr0 * (1.0 - (both["env_step"] - start) / (steps - start))
+    ramp = np.clip((both["env_step"] - start) / warm, 0.0, 1.0)
+    np.testing.assert_allclose(both["step_size"], anneal * ramp, rtol=1e-12, atol=1e-18)
+    # the first updates move the actor less than without the ramp, Stage 1 is the same run
+    plain = _stage2_log(stage2_lr=lr0)
+    moved = lambda lg: np.abs(lg["step_dot_g1"][lg["env_step"] < start + warm // 4]).sum()  # noqa: E731
+    assert moved(log) < moved(plain)
+    s1 = lambda **kw: pd.DataFrame(learners.train(  # noqa: E731
+        env=ENV, seed=1, steps=1600, out=None, progress=False, learning_starts=400,
+        stage2_critic_warmup=10, updates_per_step=1.0, **SMALL, **kw)["log"]).query(
+        "stage == 'stage1'").dropna(axis=1, how="all")
+    pd.testing.assert_frame_equal(s1(stage2_lr_warmup=warm), s1())
+    tr = _trainer(stage2_lr=1e-3, stage2_lr_warmup=1000)  # steps=4000, Stage 2 from 2000
+    for env_step, lr in ((1000, 0.0), (2000, 0.0), (2250, 2.5e-4), (3000, 1e-3), (4000, 1e-3)):
+        tr.env_step = env_step
+        assert math.isclose(tr.stage2_step_size(), lr, rel_tol=1e-12, abs_tol=1e-18)
+    for bad in (dict(stage2_lr_warmup=-1), dict(stage2_lr_warmup=2001),
+                dict(stage2_lr_warmup=10.5), dict(stage2_lr_warmup=True),
+                dict(method="goal_only", stage2_lr_warmup=100)):
+        with pytest.raises(ValueError, match="stage2_lr_warmup"):
+            _trainer(**bad)
+
+
 def test_stage2_step_size_anneals_linearly_to_its_final_value():
     """stage2_lr_final: the step size is stage2_lr at Stage 2's start and falls linearly in
     env steps to stage2_lr_final at the last step; it is logged, and it scales the step."""
