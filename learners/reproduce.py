@@ -186,7 +186,8 @@ def read_log(path: str | Path) -> pd.DataFrame:
 def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
     """Whether two runs are the same run: their ``log.csv`` rows at the updates both logs
     hold (a shipped log keeps every 50th row), value for value, and every array of their
-    ``policy.npz`` and of the snapshots both hold.
+    ``policy.npz`` (when both have one: not a run still training) and of the snapshots both
+    hold.
 
     Returns the rows compared, the first update at which they part (None: none), and the
     numbers of policy files compared and of those whose arrays are all equal."""
@@ -199,7 +200,9 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
     xa, xb = la.loc[shared, cols], lb.loc[shared, cols]
     same = ((xa == xb) | (xa.isna() & xb.isna())).all(axis=1)
     snaps = sorted(p.relative_to(a) for p in (a / "snapshots").glob("policy_*.npz"))
-    files = [Path("policy.npz")] + [f for f in snaps if (b / f).exists()]
+    final = [Path("policy.npz")] if (a / "policy.npz").exists() and (b / "policy.npz").exists() \
+        else []  # a run still training has none yet
+    files = final + [f for f in snaps if (b / f).exists()]
 
     def arrays(path: Path) -> list[np.ndarray]:
         return [x for layer in load_policy(path)[0] for x in layer]
@@ -421,13 +424,21 @@ def block_table(log: pd.DataFrame, block: int = 100_000,
     return out
 
 
+def _cell(x: float, digits: int) -> str:
+    """``digits`` decimals; a small nonzero value (a step size) in as many significant
+    digits instead; NaN as an empty cell."""
+    if x != x:
+        return ""
+    return f"{x:.{digits}g}" if x and abs(x) < 10.0 ** (1 - digits) else f"{x:.{digits}f}"
+
+
 def format_blocks(run: Path, table: pd.DataFrame, digits: int = 3) -> str:
     """A :func:`block_table` as a markdown table headed by its run directory."""
     cols = list(table.columns)
     lines = [f"{run}", "", "| block | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for name, row in table.iterrows():
-        cells = [f"{int(row[c]):,}" if c in ("env steps", "rows")
-                 else ("" if row[c] != row[c] else f"{row[c]:.{digits}f}") for c in cols]
+        cells = [f"{int(row[c]):,}" if c in ("env steps", "rows") else _cell(row[c], digits)
+                 for c in cols]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -369,4 +369,7 @@ def test_compare_runs_finds_where_two_runs_part(tiny_run, tmp_path):
     np.savez(other / "policy.npz", **arrays)
     parted = compare_runs(tiny_run, other)
     assert parted["first differing update"] == 3 and parted["policy files equal"] == 0
+    (other / "policy.npz").unlink()  # a run still training: only the files both hold
+    fewer = compare_runs(tiny_run, other)["policy files compared"]
+    assert fewer == parted["policy files compared"] - 1
     main(["--compare", str(tiny_run), str(other)])
