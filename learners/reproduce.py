@@ -23,6 +23,7 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
         --recovery-window 800000:1000000                # + the guard's recovery share there
     python -m learners.reproduce --blocks RUN_DIR --block-size 10000 --max-block 20 \
         --columns collision_rate,success_rate  # a log in env-step blocks from Stage 2's start
+    python -m learners.reproduce --snapshot-steps RUN_DIR  # how far the actor moved per snapshot
 """
 
 from __future__ import annotations
@@ -424,6 +425,35 @@ def block_table(log: pd.DataFrame, block: int = 100_000,
     return out
 
 
+def snapshot_steps(run: str | Path) -> pd.DataFrame:
+    """How far the actor moved between consecutive policy snapshots of a run
+    (``snapshots/policy_*.npz``): the Euclidean distance between their flattened weight
+    and bias arrays, indexed by the later snapshot's env step, with the stage it ends in
+    (from ``log.csv``'s first Stage-2 env step; "stage1" for a single-stage run)."""
+    from controllers.policy import load_policy
+
+    run = Path(run)
+    files = sorted((run / "snapshots").glob("policy_*.npz"))
+    if len(files) < 2:
+        raise ValueError(f"{run / 'snapshots'} holds {len(files)} policy snapshots; the "
+                         "distances need two or more (TrainConfig.policy_snapshot_every)")
+
+    def flat(f: Path) -> np.ndarray:
+        return np.concatenate([x.ravel() for layer in load_policy(f)[0] for x in layer])
+
+    log = read_log(run / "log.csv")
+    s2 = log.env_step[log.stage == "stage2"]
+    start = int(s2.min()) if len(s2) else None
+    steps = [int(f.stem.split("_")[-1]) for f in files]
+    prev, rows = flat(files[0]), []
+    for f, step in zip(files[1:], steps[1:], strict=True):
+        cur = flat(f)
+        rows.append({"env step": step, "distance": float(np.linalg.norm(cur - prev)),
+                     "stage": "stage2" if start is not None and step > start else "stage1"})
+        prev = cur
+    return pd.DataFrame(rows).set_index("env step")
+
+
 def _cell(x: float, digits: int) -> str:
     """``digits`` decimals; a small nonzero value (a step size) in as many significant
     digits instead; NaN as an empty cell."""
@@ -508,7 +538,21 @@ def main(argv: list[str] | None = None) -> None:
                     f"{','.join(BLOCK_COLUMNS)})")
     ap.add_argument("--max-block", type=int, default=None, metavar="K",
                     help="with --blocks: only the blocks before S2 + K * block-size")
+    ap.add_argument("--snapshot-steps", nargs="+", type=Path, default=None, metavar="RUN",
+                    help="print how far each run's actor moved between consecutive policy "
+                    "snapshots and exit")
     args = ap.parse_args(argv)
+    if args.snapshot_steps is not None:
+        for run in args.snapshot_steps:
+            try:
+                t = snapshot_steps(run)
+            except (ValueError, FileNotFoundError) as e:
+                ap.error(str(e))
+            print(f"{run}\n\n| env step | stage | distance |\n|---|---|---|")
+            for step, row in t.iterrows():
+                print(f"| {step:,} | {row['stage']} | {row['distance']:.2f} |")
+            print()
+        return
     if args.recovery_window is not None and args.summary is None:
         ap.error("--recovery-window needs --summary")
     if args.blocks is not None:

@@ -373,3 +373,29 @@ def test_compare_runs_finds_where_two_runs_part(tiny_run, tmp_path):
     fewer = compare_runs(tiny_run, other)["policy files compared"]
     assert fewer == parted["policy files compared"] - 1
     main(["--compare", str(tiny_run), str(other)])
+
+
+def test_snapshot_steps_measure_how_far_the_actor_moved(tiny_run, tmp_path, capsys):
+    import shutil
+
+    from learners.reproduce import main, snapshot_steps
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    (run / "snapshots").mkdir(exist_ok=True)
+    for old in (run / "snapshots").glob("*.npz"):
+        old.unlink()
+    with np.load(run / "policy.npz") as d:
+        arrays = dict(d)
+    n_bias = arrays["layer0_bias"].size
+    np.savez(run / "snapshots" / "policy_000000100.npz", **arrays)
+    np.savez(run / "snapshots" / "policy_000000399.npz",
+             **{**arrays, "layer0_bias": arrays["layer0_bias"] + 2.0})
+    t = snapshot_steps(run)  # Stage 2 of the 400-step tiny run starts at env step 200
+    assert list(t.index) == [399] and t.stage.iloc[0] == "stage2"
+    assert t.distance.iloc[0] == pytest.approx(2.0 * np.sqrt(n_bias))
+    main(["--snapshot-steps", str(run)])
+    assert f"| 399 | stage2 | {2.0 * np.sqrt(n_bias):.2f} |" in capsys.readouterr().out
+    (run / "snapshots" / "policy_000000100.npz").unlink()
+    with pytest.raises(ValueError, match="two or more"):
+        snapshot_steps(run)
