@@ -378,6 +378,13 @@ def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
     return round(float(flags.mean()), 2) if len(flags) else float("nan")
 
 
+def stage2_first_step(log: pd.DataFrame) -> int | None:
+    """The env step of a training log's first Stage-2 row (where a ``stage1_gate`` run's
+    gate let Stage 2 start); None for a single-stage run or one still in Stage 1."""
+    s2 = log.env_step[log.stage == "stage2"]
+    return int(s2.min()) if len(s2) else None
+
+
 BLOCK_COLUMNS = ("success_rate", "collision_rate", "recovery", "entropy", "alpha",
                  "cert_policy")
 
@@ -405,8 +412,8 @@ def block_table(log: pd.DataFrame, block: int = 100_000,
     unknown = [c for c in columns if c not in LOG_COLUMNS]
     if unknown:
         raise ValueError(f"{unknown} are not log.csv columns; pick from {list(LOG_COLUMNS)}")
-    s2 = log.env_step[log.stage == "stage2"]
-    origin = int(s2.min()) if len(s2) else 0
+    start = stage2_first_step(log)
+    origin = 0 if start is None else start
     k = (log.env_step - origin) // block
     if max_block is not None:
         log, k = log[k < max_block], k[k < max_block]
@@ -419,7 +426,7 @@ def block_table(log: pd.DataFrame, block: int = 100_000,
 
     def label(i: int) -> str:
         off = i * block
-        return f"S2{'+' if off >= 0 else '-'}{steps(abs(off))}" if len(s2) else steps(off)
+        return steps(off) if start is None else f"S2{'+' if off >= 0 else '-'}{steps(abs(off))}"
 
     out.index = [label(int(i)) for i in out.index]
     return out
@@ -441,9 +448,7 @@ def snapshot_steps(run: str | Path) -> pd.DataFrame:
     def flat(f: Path) -> np.ndarray:
         return np.concatenate([x.ravel() for layer in load_policy(f)[0] for x in layer])
 
-    log = read_log(run / "log.csv")
-    s2 = log.env_step[log.stage == "stage2"]
-    start = int(s2.min()) if len(s2) else None
+    start = stage2_first_step(read_log(run / "log.csv"))
     steps = [int(f.stem.split("_")[-1]) for f in files]
     prev, rows = flat(files[0]), []
     for f, step in zip(files[1:], steps[1:], strict=True):
@@ -462,15 +467,21 @@ def _cell(x: float, digits: int) -> str:
     return f"{x:.{digits}g}" if x and abs(x) < 10.0 ** (1 - digits) else f"{x:.{digits}f}"
 
 
+def _markdown(table: pd.DataFrame) -> str:
+    """A GitHub Markdown table of ``table``'s columns, each cell as ``str`` gives it."""
+    cols = list(table.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(v) for v in row) + " |"
+              for row in table.itertuples(index=False)]
+    return "\n".join(lines)
+
+
 def format_blocks(run: Path, table: pd.DataFrame, digits: int = 3) -> str:
     """A :func:`block_table` as a markdown table headed by its run directory."""
-    cols = list(table.columns)
-    lines = [f"{run}", "", "| block | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
-    for name, row in table.iterrows():
-        cells = [f"{int(row[c]):,}" if c in ("env steps", "rows") else _cell(row[c], digits)
-                 for c in cols]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    cells = pd.DataFrame({c: [f"{int(v):,}" if c in ("env steps", "rows") else _cell(v, digits)
+                              for v in table[c]] for c in table.columns})
+    cells.insert(0, "block", list(table.index))
+    return f"{run}\n\n" + _markdown(cells)
 
 
 def parse_window(text: str) -> tuple[int, int]:
@@ -548,10 +559,9 @@ def main(argv: list[str] | None = None) -> None:
                 t = snapshot_steps(run)
             except (ValueError, FileNotFoundError) as e:
                 ap.error(str(e))
-            print(f"{run}\n\n| env step | stage | distance |\n|---|---|---|")
-            for step, row in t.iterrows():
-                print(f"| {step:,} | {row['stage']} | {row['distance']:.2f} |")
-            print()
+            rows = pd.DataFrame({"env step": [f"{i:,}" for i in t.index], "stage": t.stage,
+                                 "distance": [f"{d:.2f}" for d in t.distance]})
+            print(f"{run}\n\n" + _markdown(rows) + "\n")
         return
     if args.recovery_window is not None and args.summary is None:
         ap.error("--recovery-window needs --summary")
@@ -573,10 +583,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{k}: {v}")
         return
     if args.summary is not None:
-        t = summary_table(args.summary, args.recovery_window)
-        print("| " + " | ".join(t.columns) + " |\n|" + "---|" * len(t.columns))
-        for row in t.itertuples(index=False):
-            print("| " + " | ".join(str(v) for v in row) + " |")
+        print(_markdown(summary_table(args.summary, args.recovery_window)))
         return
     table = _recipe_table(args.recipe)
     envs = args.envs or sorted({e for e, _ in table}) or [""]

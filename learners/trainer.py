@@ -648,17 +648,22 @@ class Trainer:
         if cfg.stage2_lr_warmup:
             ramp = min(max((self.env_step - self.stage2_begin()) / cfg.stage2_lr_warmup, 0.0),
                        1.0)
+        return ramp * self._annealed_step_size()
+
+    def _annealed_step_size(self) -> float:
+        """:meth:`stage2_step_size` before the warm-up ramp."""
+        cfg = self.cfg
         if cfg.stage2_lr_final is None:
-            return ramp * cfg.stage2_lr
+            return cfg.stage2_lr
         if cfg.stage2_anneal_gate is None:
             start = self.stage2_begin()
         elif math.isnan(self.anneal_start):
-            return ramp * cfg.stage2_lr
+            return cfg.stage2_lr
         else:
             start = int(self.anneal_start)
         end = self.total_steps
         frac = min(max((self.env_step - start) / max(end - start, 1), 0.0), 1.0)
-        return ramp * (cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr))
+        return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
 
     # -- the loop -------------------------------------------------------------------------------
     def train(self) -> dict[str, Any]:

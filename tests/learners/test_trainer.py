@@ -106,7 +106,7 @@ def test_buffer_flags_follow_outcomes():
     assert tr.n_episodes == int(col.sum() + goal.sum() + trunc.sum())
 
 
-def _stage2_log(**kw) -> pd.DataFrame:
+def _train_log(**kw) -> pd.DataFrame:
     s = learners.train(
         env=ENV,
         method=kw.pop("method", "cac"),
@@ -119,7 +119,11 @@ def _stage2_log(**kw) -> pd.DataFrame:
         updates_per_step=1.0,
         **{**SMALL, **kw},
     )
-    log = pd.DataFrame(s["log"])
+    return pd.DataFrame(s["log"])
+
+
+def _stage2_log(**kw) -> pd.DataFrame:
+    log = _train_log(**kw)
     return log[(log["stage"] == "stage2") & log["step_dot_g1"].notna()]
 
 
@@ -501,10 +505,7 @@ def test_stage2_lr_warmup_ramps_the_step_size_from_zero_at_stage2s_start():
     plain = _stage2_log(stage2_lr=lr0)
     moved = lambda lg: np.abs(lg["step_dot_g1"][lg["env_step"] < start + warm // 4]).sum()  # noqa: E731
     assert moved(log) < moved(plain)
-    s1 = lambda **kw: pd.DataFrame(learners.train(  # noqa: E731
-        env=ENV, seed=1, steps=1600, out=None, progress=False, learning_starts=400,
-        stage2_critic_warmup=10, updates_per_step=1.0, **SMALL, **kw)["log"]).query(
-        "stage == 'stage1'").dropna(axis=1, how="all")
+    s1 = lambda **kw: _train_log(**kw).query("stage == 'stage1'").dropna(axis=1, how="all")  # noqa: E731
     pd.testing.assert_frame_equal(s1(stage2_lr_warmup=warm), s1())
     tr = _trainer(stage2_lr=1e-3, stage2_lr_warmup=1000)  # steps=4000, Stage 2 from 2000
     for env_step, lr in ((1000, 0.0), (2000, 0.0), (2250, 2.5e-4), (3000, 1e-3), (4000, 1e-3)):
