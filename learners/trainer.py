@@ -666,14 +666,31 @@ class Trainer:
         return cfg.stage2_lr + frac * (cfg.stage2_lr_final - cfg.stage2_lr)
 
     # -- the loop -------------------------------------------------------------------------------
-    def train(self) -> dict[str, Any]:
+    def check_stop_at(self, stop_at: int) -> None:
+        """Raise ``ValueError`` unless :meth:`train` can pause at ``stop_at`` env steps."""
+        if self.out_dir is None:
+            raise ValueError("stop_at needs a run directory to write the checkpoint to")
+        if not self.env_step < stop_at < self.total_steps:
+            raise ValueError(
+                f"stop_at = {stop_at} must lie after the run's current env step "
+                f"({self.env_step}) and before its end ({self.total_steps} env steps)"
+            )
+
+    def train(self, stop_at: int | None = None) -> dict[str, Any]:
         """Run every phase of the configuration; write the log and the checkpoints.
 
-        After :meth:`resume` this continues from the checkpoint's phase and step.
+        After :meth:`resume` this continues from the checkpoint's phase and step. With
+        ``stop_at`` the run pauses after the batched env step that reaches ``stop_at`` env
+        steps: the final files are written as usual, the checkpoint with its replay data, so
+        that :meth:`resume` continues it (``stop_at = Stage 1's end`` gives a Stage-2-start
+        checkpoint). ``stop_at`` changes nothing the run computes up to there.
         """
         from learners.checkpoint import export_policy, host_info, save_checkpoint
 
         cfg = self.cfg
+        if stop_at is not None:
+            self.check_stop_at(stop_at)
+        stopped = False
         log_file = writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -708,12 +725,21 @@ class Trainer:
                 self.phase_index = index
                 phase = phases[index][0]
                 first = index == 0
+                if stop_at is not None and self.env_step >= stop_at:  # at a stage boundary
+                    stopped = True
+                    break
                 if phase == "stage2" and not self.stage2_warm:
                     for _ in range(cfg.stage2_critic_warmup):
                         self._emit(self.update(actor=False), writer, rows)
                     self.stage2_warm = True
-                while (self.env_step < ends[self.phase_index] + self.stage1_extra
-                       or self._extend_stage1()):
+                while True:
+                    # stop_at first: _extend_stage1 counts the env step it grants.
+                    if stop_at is not None and self.env_step >= stop_at:
+                        stopped = True
+                        break
+                    if not (self.env_step < ends[self.phase_index] + self.stage1_extra
+                            or self._extend_stage1()):
+                        break
                     self.collect(first and self.env_step < cfg.learning_starts)
                     if bar is not None:
                         bar.update(cfg.num_envs)
@@ -745,6 +771,8 @@ class Trainer:
                         log_file.flush()
                         save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=True)
                         next_ckpt += every
+                if stopped:
+                    break
                 if phase == "stage1" and cfg.stage1_gate is not None:
                     self.stage1_end_rate = self.stage1_gate_rate()
                     if self.out_dir is not None:
@@ -758,6 +786,7 @@ class Trainer:
         wall = time.perf_counter() - t_start
         n_steps, n_updates = self.env_step - steps_start, self.updates - updates_start
         summary = {
+            **({"stopped_at": self.env_step} if stopped else {}),
             "env_steps": self.env_step,
             "updates": self.updates,
             "episodes": self.n_episodes,
@@ -777,7 +806,11 @@ class Trainer:
         if self.out_dir is not None:
             # Replay data goes with the final checkpoint whenever intermediate ones carried it,
             # so that checkpoint.pt and replay.npz always describe the same moment.
-            replay = cfg.save_replay or cfg.checkpoint_every > 0
+            # A paused run (stop_at) keeps its replay data to resume from; a run that ends
+            # without writing replay data removes any earlier replay.npz (a resumed run's).
+            replay = cfg.save_replay or cfg.checkpoint_every > 0 or stopped
+            if not replay:
+                (self.out_dir / "replay.npz").unlink(missing_ok=True)
             save_checkpoint(self, self.out_dir / "checkpoint.pt", replay=replay)
             export_policy(self, self.out_dir / "policy.npz", command=self.command)
             if self.actor_ema is not None:

@@ -42,6 +42,7 @@ def train(
     command: str | None = None,
     env_instance: Any | None = None,
     resume: bool = False,
+    stop_at: int | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Train one configuration; returns the summary (throughput, final episode statistics).
@@ -49,7 +50,8 @@ def train(
     ``overrides`` are TrainConfig fields. ``out=None`` keeps the log in memory only
     (``summary["log"]``) and writes no files. ``env_instance`` replaces the batched
     environment (tests use tiny synthetic ones). ``resume=True`` continues from
-    ``out/checkpoint.pt`` (see :meth:`Trainer.resume`).
+    ``out/checkpoint.pt`` (see :meth:`Trainer.resume`). ``stop_at`` pauses the run there
+    with a resumable checkpoint (see :meth:`Trainer.train`).
     """
     cfg = TrainConfig(env_id=env, method=method, seed=seed, steps=steps, **overrides)
     if command is None:
@@ -73,7 +75,7 @@ def train(
         if out is None:
             raise ValueError("resume=True needs the run directory `out`")
         trainer.resume(Path(out) / "checkpoint.pt")
-    summary = trainer.train()
+    summary = trainer.train(stop_at=stop_at)
     if out is None:
         summary["log"] = trainer.log_rows
     return summary
@@ -156,6 +158,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="continue from OUT/checkpoint.pt (written every --checkpoint-every steps)",
     )
+    p.add_argument(
+        "--stop-at",
+        type=int,
+        default=None,
+        metavar="N",
+        help="pause after N env steps with a checkpoint and its replay data, to continue "
+        "with --resume (N = Stage 1's end: a Stage-2-start checkpoint)",
+    )
     for f in dataclasses.fields(TrainConfig):
         flag = "--" + _ALIASES.get(f.name, f.name).replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
@@ -195,7 +205,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             raise SystemExit(f"--resume: no checkpoint at {ckpt}")
         trainer.resume(ckpt)
         print(f"resuming at {trainer.env_step} env steps, {trainer.updates} updates")
-    s = trainer.train()
+    if args.stop_at is not None:
+        try:
+            trainer.check_stop_at(args.stop_at)
+        except ValueError as e:
+            raise SystemExit(f"--stop-at: {e}") from None
+    s = trainer.train(stop_at=args.stop_at)
     print(
         f"{cfg.method} on {cfg.env_id}, seed {cfg.seed}: {s['env_steps']} env steps, "
         f"{s['updates']} updates, {s['episodes']} episodes in {s['wall_s']:.1f} s"
@@ -211,4 +226,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"collision {s['collision_rate']:.2f}, timeout {s['timeout_rate']:.2f}"
     )
     print(f"wrote {args.out}/(config.json, log.csv, checkpoint.pt, policy.npz, summary.json)")
+    if "stopped_at" in s:
+        print(f"paused at {s['stopped_at']} env steps; continue with the same flags and --resume")
     return s

@@ -862,3 +862,96 @@ def test_stage1_gate_state_survives_a_checkpoint_and_is_validated(tmp_path):
             TrainConfig(env_id=ENV, **{"method": "cac", **bad})
     with pytest.raises(ValueError, match="stage1_gate_max_steps"):
         TrainConfig(env_id=ENV, method="cac", stage1_gate_max_steps=10)
+
+
+_PAUSE = dict(env=ENV, method="cac", progress=False, learning_starts=160, updates_per_step=0.5,
+              stage2_critic_warmup=20, steps=1600, **SMALL)  # Stage 1 ends at 800 env steps
+
+
+def test_stop_at_pauses_at_stage2_start_and_resumes(tmp_path):
+    full, paused = tmp_path / "full", tmp_path / "paused"
+    learners.train(out=full, seed=3, **_PAUSE)
+    s = learners.train(out=paused, seed=3, stop_at=800, **_PAUSE)
+    assert s["stopped_at"] == s["env_steps"] == 800 and (paused / "replay.npz").is_file()
+    st = learners.load_checkpoint(paused)
+    assert st["env_step"] == 800 and not st["stage2_warm"]  # before Stage 2's critic warm-up
+    stage1 = pd.read_csv(paused / "log.csv")
+    assert set(stage1["stage"]) == {"stage1"}
+    ref = pd.read_csv(full / "log.csv")
+    pd.testing.assert_frame_equal(stage1, ref.iloc[: len(stage1)],  # pausing changes nothing
+                                  check_dtype=False)
+    s = learners.train(out=paused, seed=3, resume=True, **_PAUSE)
+    log = pd.read_csv(paused / "log.csv")
+    assert s["env_steps"] == 1600 and "stopped_at" not in s
+    assert (np.diff(log["update"]) == 1).all() and log["update"].iloc[-1] == s["updates"]
+    # Stage 2's critic warm-up runs once, on the restored state, as in the uninterrupted run
+    warm = lambda d: d[(d["stage"] == "stage2") & d["actor_loss"].isna()]  # noqa: E731
+    pd.testing.assert_frame_equal(warm(log).reset_index(drop=True),
+                                  warm(ref).reset_index(drop=True))
+    # the final checkpoint carries no replay data, so the paused run's replay.npz is gone
+    assert not (paused / "replay.npz").exists()
+
+
+def test_stop_at_is_validated(tmp_path):
+    with pytest.raises(ValueError, match="before its end"):
+        learners.train(out=tmp_path, seed=3, stop_at=1600, **_PAUSE)
+    with pytest.raises(ValueError, match="run directory"):
+        learners.train(out=None, seed=3, stop_at=800, **_PAUSE)
+    from learners.training import main
+
+    with pytest.raises(SystemExit, match="--stop-at"):
+        main(["--out", str(tmp_path / "cli"), "--steps", "1600", "--stop-at", "0",
+              "--no-progress"])
+
+
+def _paused(path, seed, **kw):
+    learners.train(out=path, seed=seed, stop_at=800, **{**_PAUSE, **kw})
+    return path
+
+
+def test_graft_swaps_the_safety_critic_only_and_resumes(tmp_path):
+    from learners.graft import SAFETY_CRITIC_KEYS, main
+
+    a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
+    out = main(["--base", str(a), "--donor", str(b), "--out", str(tmp_path / "a_b")])
+    g, sa, sb = (learners.load_checkpoint(p) for p in (out, a, b))
+    same = lambda x, y: all(torch.equal(x[k], y[k]) for k in x)  # noqa: E731
+    for key in SAFETY_CRITIC_KEYS[:2]:
+        assert same(g[key], sb[key]) and not same(g[key], sa[key])
+    for key in ("actor", "q2", "q2_targ"):
+        assert same(g[key], sa[key])
+    assert torch.equal(g["torch_generator"], sa["torch_generator"])
+    assert json.loads((out / "graft.json").read_text())["donor_seed"] == 4
+    control = main(["--base", str(a), "--donor", str(a), "--out", str(tmp_path / "a_a")])
+    assert json.loads((control / "graft.json").read_text())["grafted"] == []
+    runs = {}
+    for name, path in (("graft", out), ("control", control)):
+        learners.train(out=path, seed=3, resume=True, **_PAUSE)
+        runs[name] = pd.read_csv(path / "log.csv")
+    n = len(pd.read_csv(a / "log.csv"))
+    pd.testing.assert_frame_equal(runs["graft"].iloc[:n], runs["control"].iloc[:n])
+    # the first Stage-2 critic update sees one minibatch in both, through different critics
+    assert runs["graft"]["q1_loss"].iloc[n] != runs["control"]["q1_loss"].iloc[n]
+    assert runs["graft"]["q2_loss"].iloc[n] == runs["control"]["q2_loss"].iloc[n]
+
+
+def test_graft_refuses_what_it_cannot_pair(tmp_path):
+    from learners.graft import graft_safety_critic
+
+    a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
+    other = _paused(tmp_path / "tau", 4, tau=0.01)
+    with pytest.raises(ValueError, match="differ in tau"):
+        graft_safety_critic(a, other, tmp_path / "x")
+    later = tmp_path / "later"
+    learners.train(out=later, seed=4, stop_at=960, **_PAUSE)
+    with pytest.raises(ValueError, match="same step"):
+        graft_safety_critic(a, later, tmp_path / "y")
+    guarded = [_paused(tmp_path / f"g{s}", s, cert_tolerance=0.05) for s in (3, 4)]
+    with pytest.raises(ValueError, match="cert_tolerance"):
+        graft_safety_critic(*guarded, tmp_path / "z")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "keep.txt").write_text("x")
+    with pytest.raises(FileExistsError, match="not empty"):
+        graft_safety_critic(a, b, tmp_path / "full")
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        graft_safety_critic(tmp_path / "nowhere", b, tmp_path / "w")

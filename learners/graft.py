@@ -1,0 +1,127 @@
+"""Graft one run's safety critic into another run's checkpoint, to resume from there.
+
+    python -m learners.graft --base RUN_A --donor RUN_B --out RUN_A_WITH_B
+
+The experiment this serves: two seeds of one configuration, paused at the same env step
+(``learners.train ... --stop-at N``), one of which goes on to fail in Stage 2 and one to
+pass. Does the outcome follow the seed's safety critic or the rest of its state? ``OUT``
+receives everything of ``BASE`` (actor, task critic, temperature, optimisers, replay data,
+RNG states, counters, ``config.json``, ``log.csv`` and policy snapshots) except the safety
+critic ``Q1``, its target network and its Adam state, which come from ``DONOR``. Continue
+it with ``BASE``'s own training flags plus ``--out OUT --resume``. With ``--donor`` equal
+to ``--base`` the copy is unchanged: the control cell, which resumes exactly as the
+grafted one does (a resumed run starts fresh episodes, :meth:`Trainer.resume`).
+
+``OUT/graft.json`` records the two sources, their seeds and the env step. The two runs
+must share their configuration except ``seed`` (so the networks have the same shapes and
+the critic the same meaning) and sit at the same env step. Configurations whose Stage 2
+compares against the critic's own running certificate (``cert_tolerance``) are refused:
+that reference was taken with the base's critic and would not describe the donor's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from learners.checkpoint import load_checkpoint
+from learners.config import TrainConfig
+
+__all__ = ["SAFETY_CRITIC_KEYS", "graft_safety_critic", "main"]
+
+#: The checkpoint entries that make up the safety critic.
+SAFETY_CRITIC_KEYS = ("q1", "q1_targ", "q1_opt")
+
+
+def _run_dir(path: str | Path) -> Path:
+    path = Path(path)
+    run = path.parent if path.name == "checkpoint.pt" else path
+    if not (run / "checkpoint.pt").is_file():
+        raise FileNotFoundError(f"no checkpoint.pt in {run}")
+    return run
+
+
+def graft_safety_critic(base: str | Path, donor: str | Path, out: str | Path) -> Path:
+    """Write ``out``: ``base``'s run directory with ``donor``'s safety critic (module
+    docstring); returns ``out``. Nothing existing is overwritten."""
+    base, donor, out = _run_dir(base), _run_dir(donor), Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} exists and is not empty; choose a new directory")
+    if not (base / "replay.npz").is_file():
+        raise FileNotFoundError(
+            f"{base} has no replay.npz to resume from; pause the run with "
+            "`learners.train ... --stop-at N` (or train with --checkpoint-every)"
+        )
+    a, b = load_checkpoint(base), load_checkpoint(donor)
+    cfg_a, cfg_b = TrainConfig.from_dict(a["config"]), TrainConfig.from_dict(b["config"])
+    differ = [f.name for f in dataclasses.fields(TrainConfig)
+              if f.name != "seed" and getattr(cfg_a, f.name) != getattr(cfg_b, f.name)]
+    if differ:
+        raise ValueError(
+            f"{base} and {donor} differ in {', '.join(differ)}; a safety critic can only be "
+            "grafted between runs of one configuration (seeds may differ)"
+        )
+    if cfg_a.cert_tolerance is not None:
+        raise ValueError(
+            "the configuration sets cert_tolerance, whose reference certificate was taken "
+            "with the base run's own critic; graft into a configuration without it"
+        )
+    if a["env_step"] != b["env_step"] or a["phase_index"] != b["phase_index"]:
+        raise ValueError(
+            f"{base} is at env step {a['env_step']} (phase {a['phase_index']}), {donor} at "
+            f"{b['env_step']} (phase {b['phase_index']}); pause both at the same step "
+            "(`learners.train ... --stop-at N`)"
+        )
+    state: dict[str, Any] = dict(a)
+    for key in SAFETY_CRITIC_KEYS:
+        state[key] = b[key]
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("config.json", "log.csv", "replay.npz"):
+        shutil.copy2(base / name, out / name)
+    if (base / "snapshots").is_dir():
+        shutil.copytree(base / "snapshots", out / "snapshots", dirs_exist_ok=True)
+    torch.save(state, out / "checkpoint.pt")
+    record = {
+        "base": str(base),
+        "donor": str(donor),
+        "base_seed": cfg_a.seed,
+        "donor_seed": cfg_b.seed,
+        "env_step": int(a["env_step"]),
+        "grafted": list(SAFETY_CRITIC_KEYS) if base.resolve() != donor.resolve() else [],
+    }
+    (out / "graft.json").write_text(json.dumps(record, indent=2) + "\n")
+    return out
+
+
+def main(argv: list[str] | None = None) -> Path:
+    p = argparse.ArgumentParser(
+        prog="python -m learners.graft",
+        description="Copy a paused run with another run's safety critic (Q1, its target "
+        "and its optimiser state), to continue with `learners.train ... --resume`.",
+    )
+    p.add_argument("--base", type=Path, required=True,
+                   help="run directory whose actor, task critic, replay and RNG states are kept")
+    p.add_argument("--donor", type=Path, required=True,
+                   help="run directory whose safety critic is taken (the base itself: a copy)")
+    p.add_argument("--out", type=Path, required=True, help="new run directory to write")
+    args = p.parse_args(argv)
+    try:
+        out = graft_safety_critic(args.base, args.donor, args.out)
+    except (ValueError, FileNotFoundError, FileExistsError) as e:
+        raise SystemExit(f"learners.graft: {e}") from None
+    rec = json.loads((out / "graft.json").read_text())
+    critic = f"seed {rec['donor_seed']}'s" if rec["grafted"] else "its own"
+    print(f"wrote {out}: seed {rec['base_seed']}'s run at {rec['env_step']} env steps with "
+          f"{critic} safety critic; continue it with the base run's training flags plus "
+          "--out OUT --resume")
+    return out
+
+
+if __name__ == "__main__":
+    main()
