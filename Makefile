@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce results clean-venv
+.PHONY: demo test test-all lint bench reproduce results critic-swap clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -200,6 +200,27 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
+
+# The safety-critic swap of studies/configs/auv_critic_swap.toml: two seeds' Stage 1
+# paused at its end, four cells grafted (learners.graft) and resumed, then evaluated.
+SWAP := results/auv_critic_swap
+SWAP_FLAGS := --env safenav/AUV2D-v0 \
+    --env-kwargs '{"velocity_obs":"both","approach_start":[0.2,2.0],"approach_prob":0.5,"start_speed":1.0}' \
+    --eval-env-kwargs '{"velocity_obs":"both"}' --steps 2000000 --stage1-fraction 0.3 \
+    --num-envs 32 --gamma 0.997 --tau 0.02 --actor-hidden 128,128 --critic-hidden 128,128,128 \
+    --stage2-lr-final 0.0 --policy-snapshot-every 50000 --no-progress
+critic-swap: $(STAMP)
+	for s in 41 42; do test -f $(SWAP)/stage1/seed$$s/replay.npz || \
+	    $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$s --out $(SWAP)/stage1/seed$$s --stop-at 600000; done
+	for cell in 41_41 41_42 42_42 42_41; do a=$${cell%_*}; c=$${cell#*_}; \
+	    test -d $(SWAP)/cells/a$${a}_c$$c || $(VPY) -m learners.graft --base $(SWAP)/stage1/seed$$a \
+	        --donor $(SWAP)/stage1/seed$$c --out $(SWAP)/cells/a$${a}_c$$c; \
+	    test -f $(SWAP)/cells/a$${a}_c$$c/summary.json && ! test -f $(SWAP)/cells/a$${a}_c$$c/replay.npz || \
+	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $(SWAP)/cells/a$${a}_c$$c --resume; done
+	$(VPY) -m studies.ablations --config studies/configs/auv_critic_swap.toml --workers 2
+	$(VPY) -m studies.collisions $(SWAP)
+	$(VPY) -m learners.reproduce --blocks $(SWAP)/cells/* --block-size 100000 --max-block 14 \
+	    --columns collision_rate,success_rate
 
 clean-venv:
 	rm -rf $(VENV)
