@@ -1,14 +1,19 @@
-"""Graft one run's safety critic into another run's checkpoint, to resume from there.
+"""Graft one run's safety critic (or actor) into another run's checkpoint, to resume.
 
-    python -m learners.graft --base RUN_A --donor RUN_B --out RUN_A_WITH_B
+    python -m learners.graft --base RUN_A --donor RUN_B --out RUN_A_WITH_B [--part actor]
 
 The experiment this serves: two seeds of one configuration, paused at the same env step
 (``learners.train ... --stop-at N``), one of which goes on to fail in Stage 2 and one to
-pass. Does the outcome follow the seed's safety critic or the rest of its state? ``OUT``
-receives everything of ``BASE`` (actor, task critic, temperature, optimisers, replay data,
-RNG states, counters, ``config.json``, ``log.csv`` and policy snapshots) except the safety
-critic ``Q1``, its target network and its Adam state, which come from ``DONOR``. Continue
-it with ``BASE``'s own training flags plus ``--out OUT --resume``. With ``--donor`` equal
+pass. Does the outcome follow the seed's safety critic, its actor, or the rest of its
+state? ``OUT`` receives everything of ``BASE`` (networks, optimisers, temperature, replay
+data, RNG states, counters, ``config.json``, ``log.csv`` and policy snapshots) except one
+part, which comes from ``DONOR``:
+
+- ``safety_critic`` (the default): ``Q1``, its target network and its Adam state;
+- ``actor``: the actor, its Adam state, any ``actor_ema`` average, and the entropy
+  temperature with its optimiser (the policy's exploration is part of the policy).
+
+Continue it with ``BASE``'s own training flags plus ``--out OUT --resume``. With ``--donor`` equal
 to ``--base`` the copy is unchanged: the control cell, which resumes exactly as the
 grafted one does (a resumed run starts fresh episodes, :meth:`Trainer.resume`).
 
@@ -16,7 +21,9 @@ grafted one does (a resumed run starts fresh episodes, :meth:`Trainer.resume`).
 must share their configuration except ``seed`` (so the networks have the same shapes and
 the critic the same meaning) and sit at the same env step. Configurations whose Stage 2
 compares against the critic's own running certificate (``cert_tolerance``) are refused:
-that reference was taken with the base's critic and would not describe the donor's.
+that reference was taken with the base's critic and policy and would not describe the
+graft. The window of recent training episodes (the log's episode columns) stays the base's;
+it is replaced within ``log_window`` episodes.
 """
 
 from __future__ import annotations
@@ -33,10 +40,13 @@ import torch
 from learners.checkpoint import load_checkpoint
 from learners.config import TrainConfig
 
-__all__ = ["SAFETY_CRITIC_KEYS", "graft_safety_critic", "main"]
+__all__ = ["PARTS", "graft", "main"]
 
-#: The checkpoint entries that make up the safety critic.
-SAFETY_CRITIC_KEYS = ("q1", "q1_targ", "q1_opt")
+#: The checkpoint entries of each part that can be grafted.
+PARTS = {
+    "safety_critic": ("q1", "q1_targ", "q1_opt"),
+    "actor": ("actor", "actor_ema", "actor_opt", "log_alpha", "alpha_opt"),
+}
 
 
 def _run_dir(path: str | Path) -> Path:
@@ -47,9 +57,12 @@ def _run_dir(path: str | Path) -> Path:
     return run
 
 
-def graft_safety_critic(base: str | Path, donor: str | Path, out: str | Path) -> Path:
-    """Write ``out``: ``base``'s run directory with ``donor``'s safety critic (module
-    docstring); returns ``out``. Nothing existing is overwritten."""
+def graft(base: str | Path, donor: str | Path, out: str | Path,
+          part: str = "safety_critic") -> Path:
+    """Write ``out``: ``base``'s run directory with ``donor``'s ``part`` (module docstring);
+    returns ``out``. Nothing existing is overwritten."""
+    if part not in PARTS:
+        raise ValueError(f"part must be one of {', '.join(PARTS)}, got {part!r}")
     base, donor, out = _run_dir(base), _run_dir(donor), Path(out)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose a new directory")
@@ -64,13 +77,13 @@ def graft_safety_critic(base: str | Path, donor: str | Path, out: str | Path) ->
               if f.name != "seed" and getattr(cfg_a, f.name) != getattr(cfg_b, f.name)]
     if differ:
         raise ValueError(
-            f"{base} and {donor} differ in {', '.join(differ)}; a safety critic can only be "
-            "grafted between runs of one configuration (seeds may differ)"
+            f"{base} and {donor} differ in {', '.join(differ)}; a part can only be grafted "
+            "between runs of one configuration (seeds may differ)"
         )
     if cfg_a.cert_tolerance is not None:
         raise ValueError(
             "the configuration sets cert_tolerance, whose reference certificate was taken "
-            "with the base run's own critic; graft into a configuration without it"
+            "with the base run's own critic and policy; graft into a configuration without it"
         )
     if a["env_step"] != b["env_step"] or a["phase_index"] != b["phase_index"]:
         raise ValueError(
@@ -79,7 +92,7 @@ def graft_safety_critic(base: str | Path, donor: str | Path, out: str | Path) ->
             "(`learners.train ... --stop-at N`)"
         )
     state: dict[str, Any] = dict(a)
-    for key in SAFETY_CRITIC_KEYS:
+    for key in PARTS[part]:
         state[key] = b[key]
     out.mkdir(parents=True, exist_ok=True)
     for name in ("config.json", "log.csv", "replay.npz"):
@@ -93,7 +106,8 @@ def graft_safety_critic(base: str | Path, donor: str | Path, out: str | Path) ->
         "base_seed": cfg_a.seed,
         "donor_seed": cfg_b.seed,
         "env_step": int(a["env_step"]),
-        "grafted": list(SAFETY_CRITIC_KEYS) if base.resolve() != donor.resolve() else [],
+        "part": part,
+        "grafted": list(PARTS[part]) if base.resolve() != donor.resolve() else [],
     }
     (out / "graft.json").write_text(json.dumps(record, indent=2) + "\n")
     return out
@@ -103,23 +117,25 @@ def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(
         prog="python -m learners.graft",
         description="Copy a paused run with another run's safety critic (Q1, its target "
-        "and its optimiser state), to continue with `learners.train ... --resume`.",
+        "and its optimiser state) or actor, to continue with `learners.train ... --resume`.",
     )
     p.add_argument("--base", type=Path, required=True,
-                   help="run directory whose actor, task critic, replay and RNG states are kept")
+                   help="run directory whose state is kept, all but the grafted part")
     p.add_argument("--donor", type=Path, required=True,
-                   help="run directory whose safety critic is taken (the base itself: a copy)")
+                   help="run directory whose part is taken (the base itself: a plain copy)")
+    p.add_argument("--part", choices=sorted(PARTS), default="safety_critic",
+                   help="what to take from the donor (default: safety_critic)")
     p.add_argument("--out", type=Path, required=True, help="new run directory to write")
     args = p.parse_args(argv)
     try:
-        out = graft_safety_critic(args.base, args.donor, args.out)
+        out = graft(args.base, args.donor, args.out, args.part)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
         raise SystemExit(f"learners.graft: {e}") from None
     rec = json.loads((out / "graft.json").read_text())
-    critic = f"seed {rec['donor_seed']}'s" if rec["grafted"] else "its own"
+    whose = f"seed {rec['donor_seed']}'s" if rec["grafted"] else "its own"
     print(f"wrote {out}: seed {rec['base_seed']}'s run at {rec['env_step']} env steps with "
-          f"{critic} safety critic; continue it with the base run's training flags plus "
-          "--out OUT --resume")
+          f"{whose} {rec['part'].replace('_', ' ')}; continue it with the base run's training "
+          "flags plus --out OUT --resume")
     return out
 
 

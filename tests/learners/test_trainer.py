@@ -910,13 +910,13 @@ def _paused(path, seed, **kw):
 
 
 def test_graft_swaps_the_safety_critic_only_and_resumes(tmp_path):
-    from learners.graft import SAFETY_CRITIC_KEYS, main
+    from learners.graft import PARTS, main
 
     a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
     out = main(["--base", str(a), "--donor", str(b), "--out", str(tmp_path / "a_b")])
     g, sa, sb = (learners.load_checkpoint(p) for p in (out, a, b))
     same = lambda x, y: all(torch.equal(x[k], y[k]) for k in x)  # noqa: E731
-    for key in SAFETY_CRITIC_KEYS[:2]:
+    for key in PARTS["safety_critic"][:2]:
         assert same(g[key], sb[key]) and not same(g[key], sa[key])
     for key in ("actor", "q2", "q2_targ"):
         assert same(g[key], sa[key])
@@ -936,22 +936,40 @@ def test_graft_swaps_the_safety_critic_only_and_resumes(tmp_path):
 
 
 def test_graft_refuses_what_it_cannot_pair(tmp_path):
-    from learners.graft import graft_safety_critic
+    from learners.graft import graft
 
     a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
     other = _paused(tmp_path / "tau", 4, tau=0.01)
     with pytest.raises(ValueError, match="differ in tau"):
-        graft_safety_critic(a, other, tmp_path / "x")
+        graft(a, other, tmp_path / "x")
     later = tmp_path / "later"
     learners.train(out=later, seed=4, stop_at=960, **_PAUSE)
     with pytest.raises(ValueError, match="same step"):
-        graft_safety_critic(a, later, tmp_path / "y")
+        graft(a, later, tmp_path / "y")
     guarded = [_paused(tmp_path / f"g{s}", s, cert_tolerance=0.05) for s in (3, 4)]
     with pytest.raises(ValueError, match="cert_tolerance"):
-        graft_safety_critic(*guarded, tmp_path / "z")
+        graft(*guarded, tmp_path / "z")
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "keep.txt").write_text("x")
     with pytest.raises(FileExistsError, match="not empty"):
-        graft_safety_critic(a, b, tmp_path / "full")
+        graft(a, b, tmp_path / "full")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
-        graft_safety_critic(tmp_path / "nowhere", b, tmp_path / "w")
+        graft(tmp_path / "nowhere", b, tmp_path / "w")
+    with pytest.raises(ValueError, match="part must be one of"):
+        graft(a, b, tmp_path / "v", part="replay")
+
+
+def test_graft_of_the_actor_keeps_the_critics(tmp_path):
+    from learners.graft import graft
+
+    a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
+    out = graft(a, b, tmp_path / "a_actor_b", part="actor")
+    g, sa, sb = (learners.load_checkpoint(p) for p in (out, a, b))
+    same = lambda x, y: all(torch.equal(x[k], y[k]) for k in x)  # noqa: E731
+    assert same(g["actor"], sb["actor"]) and not same(g["actor"], sa["actor"])
+    assert torch.equal(g["log_alpha"], sb["log_alpha"])
+    for key in ("q1", "q1_targ", "q2"):
+        assert same(g[key], sa[key])
+    assert json.loads((out / "graft.json").read_text())["part"] == "actor"
+    s = learners.train(out=out, seed=3, resume=True, **_PAUSE)
+    assert s["env_steps"] == 1600
