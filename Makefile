@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce results critic-swap clean-venv
+.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -209,9 +209,10 @@ SWAP_FLAGS := --env safenav/AUV2D-v0 \
     --eval-env-kwargs '{"velocity_obs":"both"}' --steps 2000000 --stage1-fraction 0.3 \
     --num-envs 32 --gamma 0.997 --tau 0.02 --actor-hidden 128,128 --critic-hidden 128,128,128 \
     --stage2-lr-final 0.0 --policy-snapshot-every 50000 --no-progress
-critic-swap: $(STAMP)
+swap-stage1: $(STAMP)
 	for s in 41 42; do test -f $(SWAP)/stage1/seed$$s/replay.npz || \
 	    $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$s --out $(SWAP)/stage1/seed$$s --stop-at 600000; done
+critic-swap: swap-stage1
 	for cell in 41_41 41_42 42_42 42_41; do a=$${cell%_*}; c=$${cell#*_}; \
 	    test -d $(SWAP)/cells/a$${a}_c$$c || $(VPY) -m learners.graft --base $(SWAP)/stage1/seed$$a \
 	        --donor $(SWAP)/stage1/seed$$c --out $(SWAP)/cells/a$${a}_c$$c; \
@@ -221,6 +222,17 @@ critic-swap: $(STAMP)
 	$(VPY) -m studies.collisions $(SWAP)
 	$(VPY) -m learners.reproduce --blocks $(SWAP)/cells/* --block-size 100000 --max-block 14 \
 	    --columns collision_rate,success_rate
+
+# studies/configs/auv_actor_swap.toml: the same paused runs with each other's actor, to 900k.
+actor-swap: swap-stage1
+	for cell in 41_42 42_41; do a=$${cell%_*}; p=$${cell#*_}; d=results/auv_actor_swap/cells/a$${a}_p$$p; \
+	    test -d $$d || $(VPY) -m learners.graft --part actor --base $(SWAP)/stage1/seed$$a \
+	        --donor $(SWAP)/stage1/seed$$p --out $$d; \
+	    test -f $$d/summary.json || \
+	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $$d --resume --stop-at 900000; done
+	$(VPY) -m learners.reproduce --blocks results/auv_actor_swap/cells/* --block-size 100000 \
+	    --max-block 2 --columns collision_rate,success_rate
+	$(VPY) -m studies.ablations --config studies/configs/auv_actor_swap.toml --workers 2
 
 clean-venv:
 	rm -rf $(VENV)
