@@ -1,17 +1,23 @@
 """Graft one run's safety critic (or actor) into another run's checkpoint, to resume.
 
     python -m learners.graft --base RUN_A --donor RUN_B --out RUN_A_WITH_B [--part actor]
+    python -m learners.graft ... --part task_critic,rng
 
 The experiment this serves: two seeds of one configuration, paused at the same env step
 (``learners.train ... --stop-at N``), one of which goes on to fail in Stage 2 and one to
 pass. Does the outcome follow the seed's safety critic, its actor, or the rest of its
 state? ``OUT`` receives everything of ``BASE`` (networks, optimisers, temperature, replay
-data, RNG states, counters, ``config.json``, ``log.csv`` and policy snapshots) except one
-part, which comes from ``DONOR``:
+data, RNG states, counters, ``config.json``, ``log.csv`` and policy snapshots) except the
+parts named, which come from ``DONOR``:
 
 - ``safety_critic`` (the default): ``Q1``, its target network and its Adam state;
 - ``actor``: the actor, its Adam state, any ``actor_ema`` average, and the entropy
-  temperature with its optimiser (the policy's exploration is part of the policy).
+  temperature with its optimiser (the policy's exploration is part of the policy);
+- ``task_critic``: ``Q2``, its target and its Adam state (in Stage 1 of the two-stage
+  methods ``Q2`` is not trained, so at Stage 2's start this is its random initialisation);
+- ``rng``: the trainer's random streams (minibatch indices, action noise), so that the
+  run draws what the donor would have drawn next. The training environments' episode
+  seeds follow the configuration's ``seed`` and stay the base's.
 
 Continue it with ``BASE``'s own training flags plus ``--out OUT --resume``. With ``--donor`` equal
 to ``--base`` the copy is unchanged: the control cell, which resumes exactly as the
@@ -32,6 +38,7 @@ import argparse
 import dataclasses
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +53,8 @@ __all__ = ["PARTS", "graft", "main"]
 PARTS = {
     "safety_critic": ("q1", "q1_targ", "q1_opt"),
     "actor": ("actor", "actor_ema", "actor_opt", "log_alpha", "alpha_opt"),
+    "task_critic": ("q2", "q2_targ", "q2_opt"),
+    "rng": ("torch_generator", "numpy_generator", "cert_generators"),
 }
 
 
@@ -58,11 +67,15 @@ def _run_dir(path: str | Path) -> Path:
 
 
 def graft(base: str | Path, donor: str | Path, out: str | Path,
-          part: str = "safety_critic") -> Path:
-    """Write ``out``: ``base``'s run directory with ``donor``'s ``part`` (module docstring);
-    returns ``out``. Nothing existing is overwritten."""
-    if part not in PARTS:
-        raise ValueError(f"part must be one of {', '.join(PARTS)}, got {part!r}")
+          part: str | Sequence[str] = "safety_critic") -> Path:
+    """Write ``out``: ``base``'s run directory with ``donor``'s ``part`` (one name, a
+    comma-separated list or a sequence of them; module docstring); returns ``out``.
+    Nothing existing is overwritten."""
+    parts = [p.strip() for p in part.split(",")] if isinstance(part, str) else list(part)
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown or not parts:
+        raise ValueError(f"part must be one or more of {', '.join(PARTS)}, got {part!r}")
+    keys = [k for p in parts for k in PARTS[p]]
     base, donor, out = _run_dir(base), _run_dir(donor), Path(out)
     if out.exists() and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty; choose a new directory")
@@ -92,7 +105,7 @@ def graft(base: str | Path, donor: str | Path, out: str | Path,
             "(`learners.train ... --stop-at N`)"
         )
     state: dict[str, Any] = dict(a)
-    for key in PARTS[part]:
+    for key in keys:
         state[key] = b[key]
     out.mkdir(parents=True, exist_ok=True)
     for name in ("config.json", "log.csv", "replay.npz"):
@@ -106,8 +119,8 @@ def graft(base: str | Path, donor: str | Path, out: str | Path,
         "base_seed": cfg_a.seed,
         "donor_seed": cfg_b.seed,
         "env_step": int(a["env_step"]),
-        "part": part,
-        "grafted": list(PARTS[part]) if base.resolve() != donor.resolve() else [],
+        "parts": parts,
+        "grafted": keys if base.resolve() != donor.resolve() else [],
     }
     (out / "graft.json").write_text(json.dumps(record, indent=2) + "\n")
     return out
@@ -123,8 +136,9 @@ def main(argv: list[str] | None = None) -> Path:
                    help="run directory whose state is kept, all but the grafted part")
     p.add_argument("--donor", type=Path, required=True,
                    help="run directory whose part is taken (the base itself: a plain copy)")
-    p.add_argument("--part", choices=sorted(PARTS), default="safety_critic",
-                   help="what to take from the donor (default: safety_critic)")
+    p.add_argument("--part", default="safety_critic",
+                   help=f"what to take from the donor, one or more of {', '.join(PARTS)}, "
+                   "comma-separated (default: safety_critic)")
     p.add_argument("--out", type=Path, required=True, help="new run directory to write")
     args = p.parse_args(argv)
     try:
@@ -133,9 +147,10 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"learners.graft: {e}") from None
     rec = json.loads((out / "graft.json").read_text())
     whose = f"seed {rec['donor_seed']}'s" if rec["grafted"] else "its own"
+    what = " and ".join(p.replace("_", " ") for p in rec["parts"])
     print(f"wrote {out}: seed {rec['base_seed']}'s run at {rec['env_step']} env steps with "
-          f"{whose} {rec['part'].replace('_', ' ')}; continue it with the base run's training "
-          "flags plus --out OUT --resume")
+          f"{whose} {what}; continue it with the base run's training flags plus "
+          "--out OUT --resume")
     return out
 
 

@@ -955,7 +955,7 @@ def test_graft_refuses_what_it_cannot_pair(tmp_path):
         graft(a, b, tmp_path / "full")
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         graft(tmp_path / "nowhere", b, tmp_path / "w")
-    with pytest.raises(ValueError, match="part must be one of"):
+    with pytest.raises(ValueError, match="part must be one or more of"):
         graft(a, b, tmp_path / "v", part="replay")
 
 
@@ -970,6 +970,23 @@ def test_graft_of_the_actor_keeps_the_critics(tmp_path):
     assert torch.equal(g["log_alpha"], sb["log_alpha"])
     for key in ("q1", "q1_targ", "q2"):
         assert same(g[key], sa[key])
-    assert json.loads((out / "graft.json").read_text())["part"] == "actor"
+    assert json.loads((out / "graft.json").read_text())["parts"] == ["actor"]
     s = learners.train(out=out, seed=3, resume=True, **_PAUSE)
     assert s["env_steps"] == 1600
+
+
+def test_graft_of_the_task_critic_and_the_random_streams(tmp_path):
+    from learners.graft import graft
+
+    a, b = _paused(tmp_path / "a", 3), _paused(tmp_path / "b", 4)
+    out = graft(a, b, tmp_path / "a_q2rng_b", part="task_critic, rng")
+    g, sa, sb = (learners.load_checkpoint(p) for p in (out, a, b))
+    same = lambda x, y: all(torch.equal(x[k], y[k]) for k in x)  # noqa: E731
+    for key in ("q2", "q2_targ"):
+        assert same(g[key], sb[key]) and not same(g[key], sa[key])
+    for key in ("actor", "q1", "q1_targ"):
+        assert same(g[key], sa[key])
+    assert torch.equal(g["torch_generator"], sb["torch_generator"])
+    assert g["numpy_generator"] == sb["numpy_generator"] != sa["numpy_generator"]
+    assert json.loads((out / "graft.json").read_text())["parts"] == ["task_critic", "rng"]
+    assert learners.train(out=out, seed=3, resume=True, **_PAUSE)["env_steps"] == 1600
