@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap clean-venv
+.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap rng-swap clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -233,6 +233,18 @@ actor-swap: swap-stage1
 	$(VPY) -m learners.reproduce --blocks results/auv_actor_swap/cells/* --block-size 100000 \
 	    --max-block 2 --columns collision_rate,success_rate
 	$(VPY) -m studies.ablations --config studies/configs/auv_actor_swap.toml --workers 2
+
+# studies/configs/auv_rng_swap.toml: the same paused runs with each other's task critic and
+# random streams, to 900k.
+rng-swap: swap-stage1
+	for cell in 41_42 42_41; do a=$${cell%_*}; r=$${cell#*_}; d=results/auv_rng_swap/cells/a$${a}_r$$r; \
+	    test -d $$d || $(VPY) -m learners.graft --part task_critic,rng --base $(SWAP)/stage1/seed$$a \
+	        --donor $(SWAP)/stage1/seed$$r --out $$d; \
+	    test -f $$d/summary.json || \
+	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $$d --resume --stop-at 900000; done
+	$(VPY) -m learners.reproduce --blocks results/auv_rng_swap/cells/* --block-size 100000 \
+	    --max-block 2 --columns collision_rate,success_rate
+	$(VPY) -m studies.ablations --config studies/configs/auv_rng_swap.toml --workers 2
 
 clean-venv:
 	rm -rf $(VENV)
