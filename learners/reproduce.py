@@ -459,6 +459,25 @@ def snapshot_steps(run: str | Path) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("env step")
 
 
+def replay_outcomes(run: str | Path, last: int | None = None) -> dict[str, int]:
+    """Counts of a run's ``replay.npz``: its transitions and those that end an episode at
+    the goal, in a collision or at the time limit; with ``last``, only over the ``last``
+    most recent transitions (the buffer's ring order unrolled)."""
+    f = Path(run) / "replay.npz"
+    if not f.is_file():
+        raise FileNotFoundError(f"{f} does not exist: a run keeps its replay data when it "
+                                "is paused (--stop-at) or trained with --checkpoint-every")
+    with np.load(f, allow_pickle=False) as d:
+        size, pos = int(d["size"]), int(d["pos"])
+        order = np.roll(np.arange(size), -pos) if size == int(d["capacity"]) else np.arange(size)
+        if last is not None:
+            if last <= 0:
+                raise ValueError(f"last must be positive, got {last}")
+            order = order[-last:]
+        return {"transitions": int(order.size),
+                **{k: int(d[k][:size][order].sum()) for k in ("goal", "collision", "truncated")}}
+
+
 def _cell(x: float, digits: int) -> str:
     """``digits`` decimals; a small nonzero value (a step size) in as many significant
     digits instead; NaN as an empty cell."""
@@ -552,7 +571,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--snapshot-steps", nargs="+", type=Path, default=None, metavar="RUN",
                     help="print how far each run's actor moved between consecutive policy "
                     "snapshots and exit")
+    ap.add_argument("--replay", nargs="+", type=Path, default=None, metavar="RUN",
+                    help="print how many of each run's replay transitions reach the goal, "
+                    "collide or time out, and exit")
+    ap.add_argument("--replay-last", type=int, default=None, metavar="N",
+                    help="with --replay: also over the N most recent transitions")
     args = ap.parse_args(argv)
+    if args.replay is not None:
+        rows = []
+        for run in args.replay:
+            for last in [None] + ([] if args.replay_last is None else [args.replay_last]):
+                try:
+                    counts = replay_outcomes(run, last)
+                except (ValueError, FileNotFoundError) as e:
+                    ap.error(str(e))
+                rows.append({"run": str(run), "window": "all" if last is None
+                             else f"last {last:,}", **{k: f"{v:,}" for k, v in counts.items()}})
+        print(_markdown(pd.DataFrame(rows)))
+        return
     if args.snapshot_steps is not None:
         for run in args.snapshot_steps:
             try:

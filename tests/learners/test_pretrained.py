@@ -399,3 +399,26 @@ def test_snapshot_steps_measure_how_far_the_actor_moved(tiny_run, tmp_path, caps
     (run / "snapshots" / "policy_000000100.npz").unlink()
     with pytest.raises(ValueError, match="two or more"):
         snapshot_steps(run)
+
+
+def test_replay_outcomes_count_the_episode_ends_in_ring_order(tmp_path, capsys):
+    from learners.reproduce import main, replay_outcomes
+
+    run = tmp_path / "paused"  # 300 transitions into a ring of 200: it has wrapped
+    learners.train(env=NAV, method="cac", seed=0, steps=400, out=run, progress=False,
+                   stop_at=300, buffer_size=200, learning_starts=100, stage2_critic_warmup=2,
+                   updates_per_step=0.5, actor_hidden=(16,), critic_hidden=(16,),
+                   batch_size=32, num_envs=4, env_kwargs={"max_steps": 20})
+    with np.load(run / "replay.npz") as d:
+        pos, size, ends = int(d["pos"]), int(d["size"]), {k: d[k] for k in
+                                                          ("goal", "collision", "truncated")}
+    assert size == 200 and pos == 100
+    recent = (pos - 1 - np.arange(50)) % size
+    got = replay_outcomes(run, last=50)
+    assert got == {"transitions": 50, **{k: int(v[recent].sum()) for k, v in ends.items()}}
+    assert replay_outcomes(run)["truncated"] == int(ends["truncated"].sum()) > 0
+    main(["--replay", str(run), "--replay-last", "50"])
+    out = capsys.readouterr().out
+    assert f"| {run} | all | 200 |" in out and f"| {run} | last 50 | 50 |" in out
+    with pytest.raises(SystemExit):
+        main(["--replay", str(tmp_path / "nowhere")])
