@@ -222,6 +222,8 @@ critic-swap: swap-stage1
 	$(VPY) -m studies.collisions $(SWAP)
 	$(VPY) -m learners.reproduce --blocks $(SWAP)/cells/* --block-size 100000 --max-block 14 \
 	    --columns collision_rate,success_rate
+	$(VPY) -m learners.reproduce --replay $(SWAP)/stage1/seed41 $(SWAP)/stage1/seed42 \
+	    --replay-last 150000
 
 # studies/configs/auv_actor_swap.toml: the same paused runs with each other's actor, to 900k.
 actor-swap: swap-stage1
