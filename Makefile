@@ -200,6 +200,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
+	$(MAKE) critic-swap actor-swap rng-swap
 
 # The safety-critic swap of studies/configs/auv_critic_swap.toml: two seeds' Stage 1
 # paused at its end, four cells grafted (learners.graft) and resumed, then evaluated.
