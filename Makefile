@@ -205,6 +205,7 @@ results: $(STAMP)
 # The safety-critic swap of studies/configs/auv_critic_swap.toml: two seeds' Stage 1
 # paused at its end, four cells grafted (learners.graft) and resumed, then evaluated.
 SWAP := results/auv_critic_swap
+comma := ,
 SWAP_FLAGS := --env safenav/AUV2D-v0 \
     --env-kwargs '{"velocity_obs":"both","approach_start":[0.2,2.0],"approach_prob":0.5,"start_speed":1.0}' \
     --eval-env-kwargs '{"velocity_obs":"both"}' --steps 2000000 --stage1-fraction 0.3 \
@@ -226,28 +227,26 @@ critic-swap: swap-stage1
 	$(VPY) -m learners.reproduce --replay $(SWAP)/stage1/seed41 $(SWAP)/stage1/seed42 \
 	    --replay-last 150000
 
-# studies/configs/auv_actor_swap.toml: the same paused runs with each other's actor, to 900k.
-actor-swap: swap-stage1
-	for cell in 41_42 42_41; do a=$${cell%_*}; p=$${cell#*_}; d=results/auv_actor_swap/cells/a$${a}_p$$p; \
-	    test -d $$d || $(VPY) -m learners.graft --part actor --base $(SWAP)/stage1/seed$$a \
-	        --donor $(SWAP)/stage1/seed$$p --out $$d; \
+# $(call short_swap,STUDY,LETTER,PARTS): studies/configs/STUDY.toml's two cells, the paused
+# seeds 41 and 42 each with the other's PARTS (learners.graft), resumed to 900k.
+define short_swap
+	for cell in 41_42 42_41; do a=$${cell%_*}; o=$${cell#*_}; d=results/$(1)/cells/a$${a}_$(2)$$o; \
+	    test -d $$d || $(VPY) -m learners.graft --part $(3) --base $(SWAP)/stage1/seed$$a \
+	        --donor $(SWAP)/stage1/seed$$o --out $$d; \
 	    test -f $$d/summary.json || \
 	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $$d --resume --stop-at 900000; done
-	$(VPY) -m learners.reproduce --blocks results/auv_actor_swap/cells/* --block-size 100000 \
+	$(VPY) -m learners.reproduce --blocks results/$(1)/cells/* --block-size 100000 \
 	    --max-block 2 --columns collision_rate,success_rate
-	$(VPY) -m studies.ablations --config studies/configs/auv_actor_swap.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/$(1).toml --workers 2
+endef
 
-# studies/configs/auv_rng_swap.toml: the same paused runs with each other's task critic and
-# random streams, to 900k.
+# studies/configs/auv_actor_swap.toml: each other's actor.
+actor-swap: swap-stage1
+	$(call short_swap,auv_actor_swap,p,actor)
+
+# studies/configs/auv_rng_swap.toml: each other's task critic and random streams.
 rng-swap: swap-stage1
-	for cell in 41_42 42_41; do a=$${cell%_*}; r=$${cell#*_}; d=results/auv_rng_swap/cells/a$${a}_r$$r; \
-	    test -d $$d || $(VPY) -m learners.graft --part task_critic,rng --base $(SWAP)/stage1/seed$$a \
-	        --donor $(SWAP)/stage1/seed$$r --out $$d; \
-	    test -f $$d/summary.json || \
-	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $$d --resume --stop-at 900000; done
-	$(VPY) -m learners.reproduce --blocks results/auv_rng_swap/cells/* --block-size 100000 \
-	    --max-block 2 --columns collision_rate,success_rate
-	$(VPY) -m studies.ablations --config studies/configs/auv_rng_swap.toml --workers 2
+	$(call short_swap,auv_rng_swap,r,task_critic$(comma)rng)
 
 clean-venv:
 	rm -rf $(VENV)

@@ -1,4 +1,4 @@
-"""Graft one run's safety critic (or actor) into another run's checkpoint, to resume.
+"""Graft parts of one run's paused state into another run's checkpoint, to resume.
 
     python -m learners.graft --base RUN_A --donor RUN_B --out RUN_A_WITH_B [--part actor]
     python -m learners.graft ... --part task_critic,rng
@@ -19,11 +19,12 @@ parts named, which come from ``DONOR``:
   run draws what the donor would have drawn next. The training environments' episode
   seeds follow the configuration's ``seed`` and stay the base's.
 
-Continue it with ``BASE``'s own training flags plus ``--out OUT --resume``. With ``--donor`` equal
-to ``--base`` the copy is unchanged: the control cell, which resumes exactly as the
-grafted one does (a resumed run starts fresh episodes, :meth:`Trainer.resume`).
+Continue it with ``BASE``'s own training flags plus ``--out OUT --resume``. With
+``--donor`` equal to ``--base`` the copy is unchanged: the control cell, which resumes
+exactly as the grafted one does (a resumed run starts fresh episodes,
+:meth:`Trainer.resume`).
 
-``OUT/graft.json`` records the two sources, their seeds and the env step. The two runs
+``OUT/graft.json`` records the two sources, their seeds, the env step and the parts. The two runs
 must share their configuration except ``seed`` (so the networks have the same shapes and
 the critic the same meaning) and sit at the same env step. Configurations whose Stage 2
 compares against the critic's own running certificate (``cert_tolerance``) are refused:
@@ -129,8 +130,8 @@ def graft(base: str | Path, donor: str | Path, out: str | Path,
 def main(argv: list[str] | None = None) -> Path:
     p = argparse.ArgumentParser(
         prog="python -m learners.graft",
-        description="Copy a paused run with another run's safety critic (Q1, its target "
-        "and its optimiser state) or actor, to continue with `learners.train ... --resume`.",
+        description="Copy a paused run with parts of another run's state (safety critic, "
+        "actor, task critic, random streams), to continue with `learners.train ... --resume`.",
     )
     p.add_argument("--base", type=Path, required=True,
                    help="run directory whose state is kept, all but the grafted part")

@@ -691,6 +691,10 @@ class Trainer:
         if stop_at is not None:
             self.check_stop_at(stop_at)
         stopped = False
+
+        def paused() -> bool:  # stop_at reached (checked before anything else is computed)
+            return stop_at is not None and self.env_step >= stop_at
+
         log_file = writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -725,7 +729,7 @@ class Trainer:
                 self.phase_index = index
                 phase = phases[index][0]
                 first = index == 0
-                if stop_at is not None and self.env_step >= stop_at:  # at a stage boundary
+                if paused():  # at a stage boundary, before Stage 2's critic warm-up
                     stopped = True
                     break
                 if phase == "stage2" and not self.stage2_warm:
@@ -733,8 +737,7 @@ class Trainer:
                         self._emit(self.update(actor=False), writer, rows)
                     self.stage2_warm = True
                 while True:
-                    # stop_at first: _extend_stage1 counts the env step it grants.
-                    if stop_at is not None and self.env_step >= stop_at:
+                    if paused():  # before _extend_stage1, which counts the step it grants
                         stopped = True
                         break
                     if not (self.env_step < ends[self.phase_index] + self.stage1_extra
