@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap rng-swap clean-venv
+.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap rng-swap replay-swap clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -200,7 +200,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
-	$(MAKE) critic-swap actor-swap rng-swap
+	$(MAKE) critic-swap actor-swap rng-swap replay-swap
 
 # The safety-critic swap of studies/configs/auv_critic_swap.toml: two seeds' Stage 1
 # paused at its end, four cells grafted (learners.graft) and resumed, then evaluated.
@@ -247,6 +247,10 @@ actor-swap: swap-stage1
 # studies/configs/auv_rng_swap.toml: each other's task critic and random streams.
 rng-swap: swap-stage1
 	$(call short_swap,auv_rng_swap,r,task_critic$(comma)rng)
+
+# studies/configs/auv_replay_swap.toml: everything but the replay data (and episode seeds).
+replay-swap: swap-stage1
+	$(call short_swap,auv_replay_swap,n,actor$(comma)safety_critic$(comma)task_critic$(comma)rng)
 
 clean-venv:
 	rm -rf $(VENV)
