@@ -131,6 +131,7 @@ def save_checkpoint(trainer: Trainer, path: str | Path, replay: bool = False) ->
         "anneal_start": t.anneal_start,
         "stage1_extra": t.stage1_extra,
         "stage1_end_rate": t.stage1_end_rate,
+        "demo_stats": dict(t.demo_stats),
         "gate_episodes": [[int(a), int(b)] for a, b in t._gate_episodes],
         "env_step": t.env_step,
         "updates": t.updates,

@@ -200,6 +200,23 @@ class TrainConfig:
     Stage-1 data only; the ramp keeps those first steps short while both critics learn
     from the new policy's transitions (cf. the learning-rate warm-up of adaptive
     optimisers). Logged as ``step_size``."""
+    stage2_demos: int = 0
+    """Two-stage methods: episodes of the ``cbf_qp`` filter that Stage 2 starts from (0: none).
+
+    Stage 1's reward has no goal term, so its replay data holds few transitions that reach
+    the goal, and how few differs between seeds (docs/auv2d_experiments.md, "What separates
+    a failing seed"). With ``n > 0``, right before the task critic's warm-up, Stage 2 runs
+    ``n`` episodes of the CBF-QP filter over the nominal go-to-goal controller
+    (``controllers.make("cbf_qp", env)``: the exact model and state, privileged as a
+    demonstrator may be) in one copy of the training environment (``gym.make(env_id,
+    **env_kwargs)``, on episode seeds of their own) and adds their transitions, with the
+    environment's own rewards and episode ends, to the replay. Nothing imitates them: they
+    reach the actor only as states of its minibatches and through the critics' TD targets.
+    Their env steps are not counted in ``env_step`` (Stage 2's schedule is unchanged) but
+    reported in ``summary.json`` (``demo_env_steps``, ``demo_goals``,
+    ``demo_collisions``). The filter draws no random numbers, so the run's random streams
+    are those of the same run without demos. A checkpoint taken before Stage 2's warm-up
+    (``--stop-at`` Stage 1's end) may be resumed with a different value."""
     rmsprop_decay: float = 0.99
     """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
     rmsprop_eps: float = 1e-8
@@ -391,6 +408,12 @@ class TrainConfig:
                 isinstance(self.stage2_lr_warmup, int) and 0 <= self.stage2_lr_warmup <= s2):
             fail("stage2_lr_warmup", f"must be an integer in [0, {s2}] (Stage 2's env steps;"
                  " the single-stage methods have none)")
+        if isinstance(self.stage2_demos, bool) or not (
+                isinstance(self.stage2_demos, int) and self.stage2_demos >= 0):
+            fail("stage2_demos", "must be a non-negative integer (episodes of the filter)")
+        if self.stage2_demos and not s2:
+            fail("stage2_demos", f"applies to the two-stage methods {TWO_STAGE} only (the "
+                 "demos are added where Stage 2 starts)")
         if self.stage2_step not in ("rmsprop", "sgd"):
             fail("stage2_step", "must be 'rmsprop' or 'sgd' (Adam would break e . g1 >= 0)")
         if not 0.0 <= self.rmsprop_decay < 1.0:

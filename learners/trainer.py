@@ -93,6 +93,7 @@ from safenav import OUTCOME_CODES
 __all__ = ["LOG_COLUMNS", "Trainer"]
 
 _SUCCESS, _COLLISION, _TIMEOUT = (OUTCOME_CODES[k] for k in ("success", "collision", "timeout"))
+_DEMO_STREAM = 271_828  # TrainConfig.stage2_demos: the demo episodes' seeds, (seed, this, i)
 
 LOG_COLUMNS = (
     "update",
@@ -199,6 +200,9 @@ class Trainer:
         self.stage1_extra = 0
         self._gate_episodes: collections.deque = collections.deque()
         self.stage1_end_rate = math.nan  # the gate's rate when Stage 1 ended
+        # TrainConfig.stage2_demos: what the filter's episodes added to the replay.
+        self.demo_stats = {"demo_episodes": 0, "demo_env_steps": 0, "demo_goals": 0,
+                           "demo_collisions": 0}
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps + cfg.stage1_gate_max_steps),
                                    self.obs_dim, self.act_dim)
 
@@ -292,6 +296,55 @@ class Trainer:
                 v[i] = 0.0
         self._obs = next_obs
         self.env_step += self.cfg.num_envs
+        self.timing["collect_s"] += time.perf_counter() - t0
+
+    def collect_demos(self) -> None:
+        """``TrainConfig.stage2_demos`` episodes of the ``cbf_qp`` filter into the replay
+        (see the option): one copy of the training environment, episode ``i`` seeded from
+        ``(seed, i)``; the filter is deterministic, so no random stream of the run moves."""
+        import gymnasium as gym
+
+        import controllers
+
+        cfg = self.cfg
+        env = gym.make(cfg.env_id, **{k: v for k, v in cfg.env_kwargs.items() if k != "reward"})
+        try:
+            ctrl = controllers.make("cbf_qp", env)
+        except Exception as e:
+            raise ValueError(f"TrainConfig.stage2_demos needs the cbf_qp filter on "
+                             f"{cfg.env_id}, which failed: {e}") from e
+        t0 = time.perf_counter()
+        names = ("obs", "action", "next_obs", "r1", "r2", "r_dense", "collision", "goal",
+                 "truncated", "l_next")
+        for i in range(cfg.stage2_demos):
+            seed = int(np.random.SeedSequence([cfg.seed, _DEMO_STREAM, i]).generate_state(1)[0])
+            obs, info = env.reset(seed=seed)
+            ctrl.reset(seed=seed)
+            rows: dict[str, list] = {k: [] for k in names}
+            done = False
+            while not done:
+                act = np.clip(np.asarray(ctrl.act(obs, info), np.float32), -1.0, 1.0)
+                next_obs, _, terminated, truncated, info = env.step(act)
+                collision = bool(terminated and info["outcome"] == "collision")
+                goal = bool(terminated and info["outcome"] == "success")
+                if terminated and not (collision or goal):
+                    raise RuntimeError("a demo episode terminated without a collision or a "
+                                       "goal; the critics' episode-end semantics would be "
+                                       "undefined")
+                for k, v in zip(names, (obs, act, next_obs, info["r1"], info["r2"],
+                                        info["r_dense"], collision, goal,
+                                        bool(truncated and not terminated), info["l"]),
+                                strict=True):
+                    rows[k].append(v)
+                done = bool(terminated or truncated)
+                obs = next_obs
+            self.buffer.add(**{k: np.asarray(v) for k, v in rows.items()})
+            st = self.demo_stats
+            st["demo_episodes"] += 1
+            st["demo_env_steps"] += len(rows["r1"])
+            st["demo_goals"] += int(rows["goal"][-1])
+            st["demo_collisions"] += int(rows["collision"][-1])
+        env.close()
         self.timing["collect_s"] += time.perf_counter() - t0
 
     def episode_stats(self) -> dict[str, float]:
@@ -733,6 +786,8 @@ class Trainer:
                     stopped = True
                     break
                 if phase == "stage2" and not self.stage2_warm:
+                    if cfg.stage2_demos:
+                        self.collect_demos()
                     for _ in range(cfg.stage2_critic_warmup):
                         self._emit(self.update(actor=False), writer, rows)
                     self.stage2_warm = True
@@ -801,6 +856,7 @@ class Trainer:
             **self.episode_stats(),
             **({"stage2_anneal_start": None if math.isnan(self.anneal_start)
                 else int(self.anneal_start)} if cfg.stage2_anneal_gate is not None else {}),
+            **(self.demo_stats if cfg.stage2_demos else {}),
             **({"stage1_env_steps": self.stage2_begin(),
                 "stage1_gate_rate": self.stage1_end_rate}
                if cfg.stage1_gate is not None else {}),
@@ -850,10 +906,14 @@ class Trainer:
 
         st = load_checkpoint(checkpoint)
         saved = TrainConfig.from_dict(st["config"])
-        if dataclasses.replace(saved, steps=self.cfg.steps) != self.cfg:
+        free = {"steps": self.cfg.steps}
+        if not st["stage2_warm"]:  # stage2_demos acts at Stage 2's start, not yet reached
+            free["stage2_demos"] = self.cfg.stage2_demos
+        if dataclasses.replace(saved, **free) != self.cfg:
             raise ValueError(
-                "the checkpoint's config differs from this trainer's (beyond "
-                "`steps`); resume with the same configuration"
+                "the checkpoint's config differs from this trainer's (beyond `steps`"
+                + ("" if st["stage2_warm"] else " and `stage2_demos`")
+                + "); resume with the same configuration"
             )
         extra = int(st.get("stage1_extra", 0))  # stage1_gate's extension of Stage 1
         if st["env_step"] > self.cfg.steps + extra:
@@ -888,6 +948,7 @@ class Trainer:
         self.anneal_start = float(st.get("anneal_start", math.nan))
         self.stage1_extra = extra
         self.stage1_end_rate = float(st.get("stage1_end_rate", math.nan))
+        self.demo_stats.update(st.get("demo_stats", {}))
         self._gate_episodes.clear()
         self._gate_episodes.extend((int(a), int(b)) for a, b in st.get("gate_episodes", []))
         self.env_step, self.updates = int(st["env_step"]), int(st["updates"])

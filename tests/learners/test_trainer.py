@@ -990,3 +990,61 @@ def test_graft_of_the_task_critic_and_the_random_streams(tmp_path):
     assert g["numpy_generator"] == sb["numpy_generator"] != sa["numpy_generator"]
     assert json.loads((out / "graft.json").read_text())["parts"] == ["task_critic", "rng"]
     assert learners.train(out=out, seed=3, resume=True, **_PAUSE)["env_steps"] == 1600
+
+
+def test_stage2_demos_add_filter_episodes_where_stage2_starts(tmp_path):
+    import shutil
+
+    import gymnasium as gym
+
+    import controllers
+
+    base, demo = _paused(tmp_path / "base", 5), tmp_path / "demo"
+    shutil.copytree(base, demo)
+    # a Stage-2-start checkpoint resumes with demos; one batched Stage-2 step, then pause
+    s = learners.train(out=demo, seed=5, resume=True, stop_at=808, stage2_demos=2, **_PAUSE)
+    assert s["demo_episodes"] == 2 and s["demo_env_steps"] > 0
+    assert 0 <= s["demo_goals"] + s["demo_collisions"] <= 2
+    st = learners.load_checkpoint(demo)
+    assert st["replay_size"] == 808 + s["demo_env_steps"]  # env_step does not count them
+    assert st["demo_stats"]["demo_episodes"] == 2
+    rep = np.load(demo / "replay.npz")
+    rows = slice(800, 800 + s["demo_env_steps"])
+    ends = rep["goal"][rows] | rep["collision"][rows]
+    assert ends.sum() == s["demo_goals"] + s["demo_collisions"]
+    assert np.abs(rep["action"][rows]).max() <= 1.0
+    # the demos are the filter's episodes: the first one's first step
+    env = gym.make(ENV)
+    seed = int(np.random.SeedSequence([5, 271_828, 0]).generate_state(1)[0])
+    obs, info = env.reset(seed=seed)
+    ctrl = controllers.make("cbf_qp", env)
+    ctrl.reset(seed=seed)
+    np.testing.assert_allclose(rep["obs"][800], obs, rtol=1e-6)
+    np.testing.assert_allclose(rep["action"][800], np.clip(ctrl.act(obs, info), -1, 1),
+                               rtol=1e-6)
+    # Stage 1's log is untouched; the warm-up now sees the demos, so Stage 2 differs
+    ref = pd.read_csv(base / "log.csv")
+    log = pd.read_csv(demo / "log.csv")
+    pd.testing.assert_frame_equal(log.iloc[: len(ref)], ref, check_dtype=False)
+    s_ref = learners.train(out=base, seed=5, resume=True, stop_at=808, **_PAUSE)
+    assert "demo_episodes" not in s_ref
+    warm = pd.read_csv(base / "log.csv").iloc[len(ref):]
+    assert not np.allclose(warm["q2_loss"].to_numpy(float),
+                           log.iloc[len(ref):]["q2_loss"].to_numpy(float))
+    # past the warm-up the option is part of the run and can no longer change
+    with pytest.raises(ValueError, match="same configuration"):
+        learners.train(out=demo, seed=5, resume=True, stage2_demos=3, **_PAUSE)
+
+
+def test_stage2_demos_draw_no_random_numbers_and_are_validated():
+    tr = _trainer(stage2_demos=1)
+    g, r = tr.gen.get_state().clone(), json.dumps(tr.rng.bit_generator.state)
+    tr.collect_demos()
+    assert tr.demo_stats["demo_episodes"] == 1 and tr.buffer.size == tr.demo_stats["demo_env_steps"]
+    assert torch.equal(tr.gen.get_state(), g) and json.dumps(tr.rng.bit_generator.state) == r
+    for bad in (-1, True, 1.5):
+        with pytest.raises(ValueError, match="stage2_demos"):
+            TrainConfig(env_id=ENV, method="cac", stage2_demos=bad)
+    for method in ("goal_only", "balanced", "safety_only"):
+        with pytest.raises(ValueError, match="two-stage"):
+            TrainConfig(env_id=ENV, method=method, stage2_demos=2)
