@@ -8,7 +8,7 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap rng-swap replay-swap clean-venv
+.PHONY: demo test test-all lint bench reproduce results swap-stage1 critic-swap actor-swap rng-swap replay-swap stage2-demos clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PY) -m venv $(VENV)
@@ -200,7 +200,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
-	$(MAKE) critic-swap actor-swap rng-swap replay-swap
+	$(MAKE) critic-swap actor-swap rng-swap replay-swap stage2-demos
 
 # The safety-critic swap of studies/configs/auv_critic_swap.toml: two seeds' Stage 1
 # paused at its end, four cells grafted (learners.graft) and resumed, then evaluated.
@@ -251,6 +251,19 @@ rng-swap: swap-stage1
 # studies/configs/auv_replay_swap.toml: everything but the replay data (and episode seeds).
 replay-swap: swap-stage1
 	$(call short_swap,auv_replay_swap,n,actor$(comma)safety_critic$(comma)task_critic$(comma)rng)
+
+# studies/configs/auv_stage2_demos.toml: seeds 41 and 42 resumed from Stage 2's start with
+# 100 cbf_qp episodes in the replay (TrainConfig.stage2_demos), to 2.0M.
+DEMOS := results/auv_stage2_demos/cells
+stage2-demos: swap-stage1
+	for s in 41 42; do d=$(DEMOS)/a$${s}_d100; \
+	    test -d $$d || $(VPY) -m learners.graft --base $(SWAP)/stage1/seed$$s \
+	        --donor $(SWAP)/stage1/seed$$s --out $$d; \
+	    test -f $$d/summary.json || $(VPY) -m learners.train \
+	        $(SWAP_FLAGS) --stage2-demos 100 --seed $$s --out $$d --resume; done
+	$(VPY) -m learners.reproduce --blocks $(DEMOS)/* --block-size 100000 --max-block 14 \
+	    --columns collision_rate,success_rate
+	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos.toml --workers 2
 
 clean-venv:
 	rm -rf $(VENV)
