@@ -236,7 +236,7 @@ define short_swap
 	    test -f $$d/summary.json || \
 	        $(VPY) -m learners.train $(SWAP_FLAGS) --seed $$a --out $$d --resume --stop-at 900000; done
 	$(VPY) -m learners.reproduce --blocks results/$(1)/cells/* --block-size 100000 \
-	    --max-block 2 --columns collision_rate,success_rate
+	    --max-block 3 --columns collision_rate,success_rate
 	$(VPY) -m studies.ablations --config studies/configs/$(1).toml --workers 2
 endef
 
