@@ -253,7 +253,8 @@ replay-swap: swap-stage1
 	$(call short_swap,auv_replay_swap,n,actor$(comma)safety_critic$(comma)task_critic$(comma)rng)
 
 # studies/configs/auv_stage2_demos.toml: seeds 41 and 42 resumed from Stage 2's start with
-# 100 cbf_qp episodes in the replay (TrainConfig.stage2_demos), to 2.0M.
+# 100 cbf_qp episodes in the replay (TrainConfig.stage2_demos), to 2.0M; seed 43 with the
+# demos from scratch.
 DEMOS := results/auv_stage2_demos/cells
 stage2-demos: swap-stage1
 	for s in 41 42; do d=$(DEMOS)/a$${s}_d100; \
@@ -261,6 +262,8 @@ stage2-demos: swap-stage1
 	        --donor $(SWAP)/stage1/seed$$s --out $$d; \
 	    test -f $$d/summary.json || $(VPY) -m learners.train \
 	        $(SWAP_FLAGS) --stage2-demos 100 --seed $$s --out $$d --resume; done
+	test -f $(DEMOS)/a43_d100/summary.json || $(VPY) -m learners.train $(SWAP_FLAGS) \
+	    --stage2-demos 100 --seed 43 --out $(DEMOS)/a43_d100
 	$(VPY) -m learners.reproduce --blocks $(DEMOS)/* --block-size 100000 --max-block 14 \
 	    --columns collision_rate,success_rate
 	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos.toml --workers 2
