@@ -267,6 +267,8 @@ stage2-demos: swap-stage1
 	$(VPY) -m learners.reproduce --blocks $(DEMOS)/* --block-size 100000 --max-block 14 \
 	    --columns collision_rate,success_rate
 	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos_fresh.toml \
+	    --train-missing --workers 2
 
 clean-venv:
 	rm -rf $(VENV)
