@@ -214,9 +214,10 @@ class TrainConfig:
     reach the actor only as states of its minibatches and through the critics' TD targets.
     Their env steps are not counted in ``env_step`` (Stage 2's schedule is unchanged) but
     reported in ``summary.json`` (``demo_env_steps``, ``demo_goals``,
-    ``demo_collisions``). The filter draws no random numbers, so the run's random streams
-    are those of the same run without demos. A checkpoint taken before Stage 2's warm-up
-    (``--stop-at`` Stage 1's end) may be resumed with a different value."""
+    ``demo_collisions``, and ``demo_s``, their wall time). The filter draws no random
+    numbers, so the run's random streams are those of the same run without demos. A
+    checkpoint taken before Stage 2's warm-up (``--stop-at`` Stage 1's end) may be resumed
+    with a different value."""
     rmsprop_decay: float = 0.99
     """Stage 2, rmsprop: decay of the running mean of the squared task gradient."""
     rmsprop_eps: float = 1e-8

@@ -202,7 +202,7 @@ class Trainer:
         self.stage1_end_rate = math.nan  # the gate's rate when Stage 1 ended
         # TrainConfig.stage2_demos: what the filter's episodes added to the replay.
         self.demo_stats = {"demo_episodes": 0, "demo_env_steps": 0, "demo_goals": 0,
-                           "demo_collisions": 0}
+                           "demo_collisions": 0, "demo_s": 0.0}
         self.buffer = ReplayBuffer(min(cfg.buffer_size, cfg.steps + cfg.stage1_gate_max_steps),
                                    self.obs_dim, self.act_dim)
 
@@ -345,7 +345,9 @@ class Trainer:
             st["demo_goals"] += int(rows["goal"][-1])
             st["demo_collisions"] += int(rows["collision"][-1])
         env.close()
-        self.timing["collect_s"] += time.perf_counter() - t0
+        spent = time.perf_counter() - t0
+        self.timing["collect_s"] += spent
+        self.demo_stats["demo_s"] += spent
 
     def episode_stats(self) -> dict[str, float]:
         if not self._episodes:

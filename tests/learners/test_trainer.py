@@ -1003,7 +1003,7 @@ def test_stage2_demos_add_filter_episodes_where_stage2_starts(tmp_path):
     shutil.copytree(base, demo)
     # a Stage-2-start checkpoint resumes with demos; one batched Stage-2 step, then pause
     s = learners.train(out=demo, seed=5, resume=True, stop_at=808, stage2_demos=2, **_PAUSE)
-    assert s["demo_episodes"] == 2 and s["demo_env_steps"] > 0
+    assert s["demo_episodes"] == 2 and s["demo_env_steps"] > 0 and s["demo_s"] > 0
     assert 0 <= s["demo_goals"] + s["demo_collisions"] <= 2
     st = learners.load_checkpoint(demo)
     assert st["replay_size"] == 808 + s["demo_env_steps"]  # env_step does not count them
