@@ -154,8 +154,7 @@ class Trainer:
             self.cert_gen = torch.Generator().manual_seed(cfg.seed + 104_729)
             self.cert_rng = np.random.default_rng([cfg.seed, 104_729])
         if env is None:
-            kwargs = {k: v for k, v in cfg.env_kwargs.items() if k != "reward"}
-            env = safenav.make_vec(cfg.env_id, cfg.num_envs, **kwargs)
+            env = safenav.make_vec(cfg.env_id, cfg.num_envs, **self._env_options())
         if env.num_envs != cfg.num_envs:
             raise ValueError(f"env has {env.num_envs} rows, TrainConfig.num_envs is {cfg.num_envs}")
         self.env = env
@@ -221,6 +220,11 @@ class Trainer:
             concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="safenav-update")
             if cfg.update_threads == 2 else None
         )
+
+    def _env_options(self) -> dict[str, Any]:
+        """The training environment's options (``env_kwargs`` without the trainer's own
+        ``reward`` key)."""
+        return {k: v for k, v in self.cfg.env_kwargs.items() if k != "reward"}
 
     def _critic_pair(self) -> tuple[TwinQ, TwinQ]:
         q = TwinQ(self.obs_dim, self.act_dim, self.cfg.critic_hidden, self.gen)
@@ -307,7 +311,7 @@ class Trainer:
         import controllers
 
         cfg = self.cfg
-        env = gym.make(cfg.env_id, **{k: v for k, v in cfg.env_kwargs.items() if k != "reward"})
+        env = gym.make(cfg.env_id, **self._env_options())
         try:
             ctrl = controllers.make("cbf_qp", env)
         except Exception as e:

@@ -1015,7 +1015,9 @@ def test_stage2_demos_add_filter_episodes_where_stage2_starts(tmp_path):
     assert np.abs(rep["action"][rows]).max() <= 1.0
     # the demos are the filter's episodes: the first one's first step
     env = gym.make(ENV)
-    seed = int(np.random.SeedSequence([5, 271_828, 0]).generate_state(1)[0])
+    from learners.trainer import _DEMO_STREAM
+
+    seed = int(np.random.SeedSequence([5, _DEMO_STREAM, 0]).generate_state(1)[0])
     obs, info = env.reset(seed=seed)
     ctrl = controllers.make("cbf_qp", env)
     ctrl.reset(seed=seed)
