@@ -254,7 +254,9 @@ replay-swap: swap-stage1
 
 # studies/configs/auv_stage2_demos.toml: seeds 41 and 42 resumed from Stage 2's start with
 # 100 cbf_qp episodes in the replay (TrainConfig.stage2_demos), to 2.0M; seed 43 with the
-# demos from scratch.
+# demos from scratch; then the 1.2M snapshots of those runs on validation scenes
+# (auv_stage2_demos_budget.toml), the filter from the exploring starts
+# (auv_filter_exploring_starts.toml) and the fresh seeds 48-51 (auv_stage2_demos_fresh.toml).
 DEMOS := results/auv_stage2_demos/cells
 stage2-demos: swap-stage1
 	for s in 41 42; do d=$(DEMOS)/a$${s}_d100; \
@@ -267,6 +269,8 @@ stage2-demos: swap-stage1
 	$(VPY) -m learners.reproduce --blocks $(DEMOS)/* --block-size 100000 --max-block 14 \
 	    --columns collision_rate,success_rate
 	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos_budget.toml --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_filter_exploring_starts.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos_fresh.toml \
 	    --train-missing --workers 2
 
