@@ -1,6 +1,6 @@
 """Ablations of CAC: the reward trade-off, Stage 1 only, unrestricted Stage 2, delta, alpha0.
 
-    python -m studies.ablations [--config FILE] [--profile quick] [--train-missing]
+    python -m studies.ablations [--config FILE] [--profile quick] [--train-missing] [--variant NAME]
                                 [--episodes N] [--backend local|ray] [--workers N]
 
 The default study (``studies/configs/ablations.toml``) evaluates, on the same held-out

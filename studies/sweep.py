@@ -3,7 +3,8 @@
 Each is a study file whose ``[[variants]]`` are the sweep's points; this module runs it
 through :mod:`studies.runner`, optionally trains the learned policies a variant lacks
 (``--train-missing``: the study's ``[train]`` budget plus the variant's ``train`` table,
-into ``<out>/policies/<env>/<variant>/<method>/``), and writes ``table.{csv,md,tex}`` of
+into ``<out>/policies/<env>/<variant>/<method>/``; ``--variant NAME`` keeps only the named
+variants, for training and evaluation alike), and writes ``table.{csv,md,tex}`` of
 :func:`studies.tables.summarize` by (env, method, variant), figures and a README naming
 the command.
 """
@@ -21,7 +22,7 @@ from pathlib import Path
 import pandas as pd
 
 from studies.runner import add_backend_args, run_study, study_overrides
-from studies.spec import Study, _deep_merge, coerce_env_options, load_study
+from studies.spec import Study, StudyError, _deep_merge, coerce_env_options, load_study
 from studies.store import atomic_write, atomic_write_text
 from studies.tables import display_table, summarize, to_latex, to_markdown
 
@@ -147,14 +148,20 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     ap.add_argument("--envs", default=None, help="comma-separated subset")
     ap.add_argument("--train-missing", action="store_true",
                     help="train the learned policies a variant lacks (study [train] budget)")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME",
+                    help="train and evaluate only this variant (repeatable; default: all)")
     add_backend_args(ap)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     command = shlex.join(["python", "-m", f"studies.{name}",
                           *(argv if argv is not None else sys.argv[1:])])
     overrides = study_overrides(args)
-    kw = {"profile": args.profile, "overrides": overrides, "skip_unavailable": True}
-    probe = load_study(args.config, check_build=False, **kw)
+    kw = {"profile": args.profile, "overrides": overrides, "skip_unavailable": True,
+          "only_variants": args.variant or None}
+    try:
+        probe = load_study(args.config, check_build=False, **kw)
+    except StudyError as e:  # a bad file, --variant, --methods or --envs: say which
+        raise SystemExit(str(e)) from None
     out = args.out or Path("results") / probe.name
     if args.train_missing:
         train_missing(probe, out, workers=args.workers)

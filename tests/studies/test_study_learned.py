@@ -200,6 +200,12 @@ train = {{ env_options = {{ approach_start = [0.0, 0.5] }} }}
     out = tmp_path / "abl"
     argv = ["--config", str(cfg), "--out", str(out), "--workers", "1", "--no-progress"]
     assert ablations.main(argv).empty  # no policies yet: everything skipped, nothing crashes
+    # --variant trains and evaluates the named variant only; the full run below keeps it.
+    one = ablations.main([*argv, "--train-missing", "--variant", "seed=1"])
+    assert list(one.variant) == ["seed=1"] * 2
+    assert sorted(p.name for p in (out / "policies" / "Nav2D-v0").iterdir()) == ["seed=1"]
+    with pytest.raises(SystemExit, match=r"'nope' is not a variant.*'seed=1'"):
+        ablations.main([*argv, "--variant", "nope"])
     # Two trainings at a time (each its own process), per-method budgets from [train].
     summary = ablations.main([*argv[:-3], "--workers", "2", "--no-progress", "--train-missing"])
     assert list(summary.variant) == ["default", "alpha0=0.2", "seed=1", "explore"] * 2
