@@ -273,6 +273,8 @@ stage2-demos: swap-stage1
 	$(VPY) -m studies.ablations --config studies/configs/auv_filter_exploring_starts.toml --workers 2
 	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos_fresh.toml \
 	    --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_stage2_demos_unrestricted.toml \
+	    --train-missing --workers 2
 
 clean-venv:
 	rm -rf $(VENV)
