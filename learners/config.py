@@ -238,6 +238,16 @@ class TrainConfig:
     backward passes over the shared actor graph). Every tensor is computed by the same
     operations on the same inputs as with 1, so the run's log and weights are the same bit
     for bit (tested); only the wall time changes."""
+    single_critic_threads: int | None = None
+    """torch threads of the updates in a phase that trains one critic (None: torch_threads).
+    Stage 1, ``safety_only`` and single-stage methods without ``train_safety_critic`` have
+    no independent halves for ``update_threads`` to overlap; 2 runs their matrix products
+    on both cores instead (``studies.bench_trainer --set single_critic_threads=2`` times
+    it). Only for a training alone on the machine: beside another process, two OpenMP
+    teams on two cores stall each other and the update gets several times slower. The
+    kernels give the same bits as on one thread at the shipped recipes' sizes (tested; on
+    another CPU a kernel could split a reduction by thread count, so check there), so
+    the run's log and weights do not change, only its wall time."""
     checkpoint_every: int = 0
     """Environment steps between intermediate checkpoints (with replay data, for resuming)."""
     save_replay: bool = False
@@ -305,6 +315,9 @@ class TrainConfig:
                      "policy_snapshot_every"):
             if getattr(self, name) < 0:
                 fail(name, "must be >= 0")
+        sct = self.single_critic_threads
+        if sct is not None and (isinstance(sct, bool) or not isinstance(sct, int) or sct < 1):
+            fail("single_critic_threads", "must be None or an integer >= 1")
         if self.update_threads not in (1, 2):
             fail("update_threads", "must be 1 or 2 (one update has two independent halves)")
         if not 0.0 < self.stage1_fraction < 1.0:

@@ -494,9 +494,21 @@ class Trainer:
         with torch.no_grad():
             torch._foreach_lerp_(list(avg.parameters()), list(net.parameters()), float(rate))
 
+    def _set_update_threads(self) -> None:
+        """``TrainConfig.single_critic_threads`` in a phase that trains one critic, else
+        ``torch_threads``; set only when it changes (a switch costs more than it saves
+        within one update)."""
+        if self.cfg.single_critic_threads is None:
+            return
+        halves = self.train_q1 and self.q2 is not None and self._q2_active()
+        n = self.cfg.torch_threads if halves else self.cfg.single_critic_threads
+        if torch.get_num_threads() != n:
+            torch.set_num_threads(n)
+
     def update(self, actor: bool = True) -> dict[str, Any]:
         """One gradient update of the critics and (unless ``actor=False``) the actor."""
         t0 = time.perf_counter()
+        self._set_update_threads()
         t = self._tensors(self.buffer.sample(self.cfg.batch_size, self.rng))
         row: dict[str, Any] = {}
         y1, y2 = self.targets(t)
@@ -843,6 +855,7 @@ class Trainer:
                         export_policy(self, self.out_dir / "policy_stage1.npz",
                                       command=self.command)
         finally:
+            torch.set_num_threads(cfg.torch_threads)  # as set up (single_critic_threads)
             if bar is not None:
                 bar.close()
             if log_file is not None:

@@ -292,6 +292,38 @@ def test_two_update_threads_give_the_same_run_bit_for_bit(tmp_path, method):
     assert json.loads((tmp_path / "two" / "config.json").read_text())["update_threads"] == 2
 
 
+def test_single_critic_threads_at_recipe_sizes_change_no_bit():
+    # SMALL's tensors sit below torch's grain size, where no kernel splits its work: this
+    # test uses the shipped AUV2D recipes' sizes, at which Stage 1's update runs on two
+    # intra-op threads with single_critic_threads = 2 and Stage 2's on torch_threads (one,
+    # its halves side by side with update_threads = 2). Neither may change a bit.
+    sizes = dict(actor_hidden=(128, 128), critic_hidden=(128, 128, 128), batch_size=256,
+                 num_envs=8, cert_tolerance=0.05, stage2_step="rmsprop")
+    trs = [_trainer(update_threads=1, **sizes),
+           _trainer(update_threads=2, single_critic_threads=2, **sizes)]
+    threads = {1: [], 2: []}
+    for tr in trs:
+        while tr.buffer.size < 600:
+            tr.collect(random_actions=True)
+        for phase in (0, 1):
+            tr.phase_index = phase
+            for _ in range(25):
+                tr.update()
+            threads[tr.cfg.update_threads].append(torch.get_num_threads())
+    assert threads == {1: [1, 1], 2: [2, 1]}
+    one, two = trs
+    for net in ("actor", "q1", "q2", "q1_targ", "q2_targ"):
+        for (k, a), b in zip(getattr(one, net).state_dict().items(),
+                             getattr(two, net).state_dict().values(), strict=True):
+            assert torch.equal(a, b), (net, k)
+    assert torch.equal(one.log_alpha, two.log_alpha)
+    np.testing.assert_array_equal(one.rms_v, two.rms_v)
+    assert one.cert_ema == two.cert_ema
+    torch.set_num_threads(1)
+    with pytest.raises(ValueError, match="single_critic_threads"):
+        TrainConfig(env_id=ENV, single_critic_threads=0)
+
+
 def test_update_threads_is_validated_and_a_worker_error_surfaces():
     with pytest.raises(ValueError, match="update_threads"):
         TrainConfig(env_id=ENV, update_threads=3)
