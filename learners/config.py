@@ -234,8 +234,9 @@ class TrainConfig:
     """Python threads per update (1 or 2; 2 needs a second idle core).
     With 2, the parts of an update that are independent run side by side: the two critics'
     target values and steps whenever both train (Stage 2, single-stage methods with
-    ``train_safety_critic``), and Stage 2's two actor gradients g1 and g2 (concurrent
-    backward passes over the shared actor graph). Every tensor is computed by the same
+    ``train_safety_critic``), the actor's samples for the targets and for its own step in
+    those phases, and Stage 2's two actor gradients g1 and g2 (concurrent backward passes
+    over the shared actor graph). Every tensor is computed by the same
     operations on the same inputs as with 1, so the run's log and weights are the same bit
     for bit (tested); only the wall time changes."""
     single_critic_threads: int | None = None

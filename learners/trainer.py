@@ -427,12 +427,19 @@ class Trainer:
             r, v_end = w * t["r1"] + (1.0 - w) * r, w * v1_end + (1.0 - w) * v_end
         return r, v_end
 
-    def targets(self, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor | None, ...]:
-        """``(y1, y2)`` for the safety and task critics (None where not trained)."""
+    def targets(self, t: dict[str, torch.Tensor],
+                next_sample: tuple[torch.Tensor, torch.Tensor] | None = None,
+                ) -> tuple[torch.Tensor | None, ...]:
+        """``(y1, y2)`` for the safety and task critics (None where not trained);
+        ``next_sample``: the actor's ``(action, log-density)`` on ``next_obs`` if already
+        drawn (:meth:`_samples`), else drawn here."""
         g = self.cfg.gamma
         y1 = y2 = None
         with torch.no_grad():
-            a_next, logp_next = self.actor.sample(t["next_obs"], self._noise(len(t["r1"])))
+            a_next, logp_next = (
+                self.actor.sample(t["next_obs"], self._noise(len(t["r1"])))
+                if next_sample is None else next_sample
+            )
             a1 = (
                 self.actor.act_mean(t["next_obs"])
                 if self.train_q1 and self.cfg.v1_target_action == "mean"
@@ -500,10 +507,31 @@ class Trainer:
         within one update)."""
         if self.cfg.single_critic_threads is None:
             return
-        halves = self.train_q1 and self.q2 is not None and self._q2_active()
-        n = self.cfg.torch_threads if halves else self.cfg.single_critic_threads
+        n = self.cfg.torch_threads if self._two_critics() else self.cfg.single_critic_threads
         if torch.get_num_threads() != n:
             torch.set_num_threads(n)
+
+    def _two_critics(self) -> bool:
+        """Whether this phase's update trains both critics (Q1 and Q2)."""
+        return self.train_q1 and self.q2 is not None and self._q2_active()
+
+    def _samples(self, t, actor: bool):
+        """With ``update_threads = 2``, in a phase that trains both critics: the actor's
+        samples on ``next_obs`` (the targets', no graph) and on ``obs`` (the actor step's,
+        with its graph), side by side. Both read only the actor, which nothing changes
+        before its step, and draw their noise in the order of the sequential update, so
+        every value is that update's. Else ``(None, None)``: each is drawn where it is used
+        (with one critic, the pair ran no faster side by side in the bench)."""
+        if not actor or self._pool is None or not self._two_critics():
+            return None, None
+        n = len(t["r1"])
+        noise_next, noise = self._noise(n), self._noise(n)
+
+        def on_next():
+            with torch.no_grad():
+                return self.actor.sample(t["next_obs"], noise_next)
+
+        return self._both(on_next, lambda: self.actor.sample(t["obs"], noise))
 
     def update(self, actor: bool = True) -> dict[str, Any]:
         """One gradient update of the critics and (unless ``actor=False``) the actor."""
@@ -511,7 +539,8 @@ class Trainer:
         self._set_update_threads()
         t = self._tensors(self.buffer.sample(self.cfg.batch_size, self.rng))
         row: dict[str, Any] = {}
-        y1, y2 = self.targets(t)
+        next_sample, sample = self._samples(t, actor)
+        y1, y2 = self.targets(t, next_sample)
         s1, s2 = self._both(
             None if y1 is None else lambda: self._critic_step(self.q1, self.q1_opt, t, y1),
             None if y2 is None else lambda: self._critic_step(self.q2, self.q2_opt, t, y2),
@@ -529,9 +558,9 @@ class Trainer:
             if averaging and self.actor_ema is None:
                 self.actor_ema = copy.deepcopy(self.actor)
             if self.phase == "stage2":
-                row.update(self._stage2_actor(t, tc))
+                row.update(self._stage2_actor(t, tc, sample))
             else:
-                row.update(self._adam_actor(t, tc))
+                row.update(self._adam_actor(t, tc, sample))
             if averaging:
                 self._polyak(self.actor, self.actor_ema, self.cfg.actor_ema)
         if y1 is not None:
@@ -556,11 +585,17 @@ class Trainer:
                             dtype=torch.float64)
         return tc["obs"], *self.actor.sample(tc["obs"], noise)
 
-    def _adam_actor(self, t, tc=None) -> dict[str, Any]:
+    def _sample(self, t, sample):
+        """The actor's ``(action, log-density)`` on ``t["obs"]``: ``sample`` if drawn already
+        (:meth:`_samples`), else drawn now."""
+        return self.actor.sample(t["obs"], self._noise(len(t["r1"]))) if sample is None else sample
+
+    def _adam_actor(self, t, tc=None, sample=None) -> dict[str, Any]:
         """SAC actor step on Q1 (Stage 1) or Q2 (single-stage); ``tc`` (``cert_recent``)
-        holds the states of the tracked certificate, else ``t``."""
+        holds the states of the tracked certificate, else ``t``; ``sample``: see
+        :meth:`_sample`."""
         q = self.q1 if self.phase == "stage1" else self.q2
-        a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
+        a, logp = self._sample(t, sample)
         qmin = q(t["obs"], a).min(0).values.to(torch.float64)
         loss = (self.alpha * logp - qmin).mean()
         self.actor_opt.zero_grad(set_to_none=True)
@@ -597,11 +632,12 @@ class Trainer:
         self.cert_ema = c if math.isnan(self.cert_ema) else (1.0 - k) * self.cert_ema + k * c
         return self.cert_ema
 
-    def _stage2_actor(self, t, tc=None) -> dict[str, Any]:
+    def _stage2_actor(self, t, tc=None, sample=None) -> dict[str, Any]:
         """Restricted (or, for ``unrestricted``, plain) ascent step on J2 (module docstring);
-        J1 and its gradient on ``tc`` (``cert_recent``'s minibatch), else on ``t``."""
+        J1 and its gradient on ``tc`` (``cert_recent``'s minibatch), else on ``t``;
+        ``sample``: see :meth:`_sample`."""
         cfg = self.cfg
-        a, logp = self.actor.sample(t["obs"], self._noise(len(t["r1"])))
+        a, logp = self._sample(t, sample)
         s1, a1, logp1 = (t["obs"], a, logp) if tc is None or tc is t else self._cert_sample(tc)
         q1_pi, q2_pi = self._both(lambda: self.q1(s1, a1), lambda: self.q2(t["obs"], a))
         v1 = q1_pi.min(0).values.to(torch.float64)
