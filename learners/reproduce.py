@@ -314,7 +314,8 @@ def summary_table(root: Path = PRETRAINED_DIR,
     runs with ``stage1_gate`` add ``S1 env steps`` and ``S1 gate rate``, where their Stage 1
     ended and the gate's success rate then.
     A table with a run on two update threads (``TrainConfig.update_threads``) gets a
-    ``threads`` column, torch threads / update threads of each run, to read its wall time by;
+    ``threads`` column, torch threads / update threads of each run, to read its wall time by
+    (and / the one-critic phases' torch threads, when a run set ``single_critic_threads``);
     a table of runs from more than one recorded CPU (``summary.json``'s ``host``) a ``cpu``
     column ("not recorded" for runs from before the field).
     """
@@ -342,14 +343,17 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      **({"S1 env steps": s["stage1_env_steps"],
                          "S1 gate rate": _round(s["stage1_gate_rate"], 3)}
                         if "stage1_env_steps" in s else {}),
-                     "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1)),
+                     "threads": (cfg.get("torch_threads", 1), cfg.get("update_threads", 1),
+                                 cfg.get("single_critic_threads")),
                      "cpu": (s.get("host") or {}).get("cpu", "not recorded")})
-    two_update_threads = any(r["threads"][1] != 1 for r in rows)
+    single_critic = any(r["threads"][2] is not None for r in rows)
+    two_update_threads = single_critic or any(r["threads"][1] != 1 for r in rows)
     several_hosts = len({r["cpu"] for r in rows}) > 1
     for r in rows:  # the columns only where they tell
-        torch_threads, update_threads = r.pop("threads")
+        torch_threads, update_threads, one_critic = r.pop("threads")
         if two_update_threads:
-            r["threads"] = f"{torch_threads} / {update_threads}"
+            r["threads"] = f"{torch_threads} / {update_threads}" + (
+                f" / {one_critic or torch_threads}" if single_critic else "")
         cpu = r.pop("cpu")
         if several_hosts:
             r["cpu"] = cpu

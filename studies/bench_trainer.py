@@ -19,7 +19,8 @@ the machine's load: run it alone and read the ratios.
 fields changed, in the same process with the rounds interleaved, and prints the ratio of
 the two projected update times: a candidate recipe's saving, measured side by side.
 ``--set update_threads=2`` measures the two-thread update, which changes no number of the
-run, only its time (``TrainConfig.update_threads``).
+run, only its time (``TrainConfig.update_threads``); ``--set single_critic_threads=2`` the
+Stage-1 update on two torch threads (``TrainConfig.single_critic_threads``, the same).
 """
 
 from __future__ import annotations

@@ -261,6 +261,11 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2}))
     t = summary_table(tmp_path / "policies")
     assert list(t.threads) == ["1 / 1", "1 / 2"]
+    (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2,
+                                                   "single_critic_threads": 2}))
+    t = summary_table(tmp_path / "policies")
+    assert list(t.threads) == ["1 / 1 / 1", "1 / 2 / 2"]
+    (gated / "config.json").write_text(json.dumps({**cfg, "update_threads": 2}))
     assert "cpu" not in t  # neither run names its host: nothing to tell apart
     (gated / "summary.json").write_text(json.dumps(
         {**s, "host": {"cpu": "Some CPU", "machine": "x86_64", "torch_cpu_capability": "AVX2"}}))
