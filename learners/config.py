@@ -245,7 +245,7 @@ class TrainConfig:
     no independent halves for ``update_threads`` to overlap; 2 runs their matrix products
     on both cores instead (``studies.bench_trainer --set single_critic_threads=2`` times
     it). Only for a training alone on the machine: beside another process, two OpenMP
-    teams on two cores stall each other and the update gets several times slower. The
+    teams on two cores stall each other. The
     kernels give the same bits as on one thread at the shipped recipes' sizes (tested; on
     another CPU a kernel could split a reduction by thread count, so check there), so
     the run's log and weights do not change, only its wall time."""

@@ -347,11 +347,11 @@ def summary_table(root: Path = PRETRAINED_DIR,
                                  cfg.get("single_critic_threads")),
                      "cpu": (s.get("host") or {}).get("cpu", "not recorded")})
     single_critic = any(r["threads"][2] is not None for r in rows)
-    two_update_threads = single_critic or any(r["threads"][1] != 1 for r in rows)
+    show_threads = single_critic or any(r["threads"][1] != 1 for r in rows)
     several_hosts = len({r["cpu"] for r in rows}) > 1
     for r in rows:  # the columns only where they tell
         torch_threads, update_threads, one_critic = r.pop("threads")
-        if two_update_threads:
+        if show_threads:
             r["threads"] = f"{torch_threads} / {update_threads}" + (
                 f" / {one_critic or torch_threads}" if single_critic else "")
         cpu = r.pop("cpu")

@@ -521,7 +521,7 @@ class Trainer:
         with its graph), side by side. Both read only the actor, which nothing changes
         before its step, and draw their noise in the order of the sequential update, so
         every value is that update's. Else ``(None, None)``: each is drawn where it is used
-        (with one critic, the pair ran no faster side by side in the bench)."""
+        (with one critic, the pair ran no faster side by side in a development timing)."""
         if not actor or self._pool is None or not self._two_critics():
             return None, None
         n = len(t["r1"])
@@ -891,7 +891,8 @@ class Trainer:
                         export_policy(self, self.out_dir / "policy_stage1.npz",
                                       command=self.command)
         finally:
-            torch.set_num_threads(cfg.torch_threads)  # as set up (single_critic_threads)
+            if cfg.single_critic_threads is not None:  # back to the run's own setting
+                torch.set_num_threads(cfg.torch_threads)
             if bar is not None:
                 bar.close()
             if log_file is not None:
