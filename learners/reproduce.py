@@ -21,6 +21,8 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
     python -m learners.reproduce --summary              # training cost of what is shipped
     python -m learners.reproduce --summary results/auv_small/policies \
         --recovery-window 800000:1000000                # + the guard's recovery share there
+    python -m learners.reproduce --summary results/auv_gamma_p2_test/policies \
+        --success-window 450000:600000                  # + training success there (P2)
     python -m learners.reproduce --blocks RUN_DIR --block-size 10000 --max-block 20 \
         --columns collision_rate,success_rate  # a log in env-step blocks from Stage 2's start
     python -m learners.reproduce --snapshot-steps RUN_DIR  # how far the actor moved per snapshot
@@ -302,14 +304,18 @@ def _round(x: float, digits: int | None) -> float:
 
 
 def summary_table(root: Path = PRETRAINED_DIR,
-                  recovery_window: tuple[int, int] | None = None) -> pd.DataFrame:
+                  recovery_window: tuple[int, int] | None = None,
+                  success_window: tuple[int, int] | None = None) -> pd.DataFrame:
     """Training cost and final training-window rates of every run under ``root``.
 
     A run is a directory holding ``summary.json``, ``config.json`` and ``log.csv`` (the
     shipped layout by default, whose rows name the recipe, or e.g. a study's ``policies/``
     folder, whose rows name the run's directory). A summary without a wall time reads NaN
     there. ``recovery_window = (start, end)`` adds the guard's recovery share over the
-    Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`). Runs with
+    Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`);
+    ``success_window`` the mean training success over the log rows of either stage in its
+    window (:func:`success_share`; over Stage 1's last 150k env steps, the prospect
+    studies' P2). Runs with
     ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at;
     runs with ``stage1_gate`` add ``S1 env steps`` and ``S1 gate rate``, where their Stage 1
     ended and the gate's success rate then.
@@ -335,7 +341,7 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
-                     **diagnostics(read_log(d / "log.csv"), recovery_window),
+                     **diagnostics(read_log(d / "log.csv"), recovery_window, success_window),
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
                         if "stage2_anneal_start" in s else {}),
@@ -362,12 +368,27 @@ def summary_table(root: Path = PRETRAINED_DIR,
     return pd.DataFrame(rows)
 
 
-def diagnostics(log: pd.DataFrame, recovery_window: tuple[int, int] | None) -> dict:
+def diagnostics(log: pd.DataFrame, recovery_window: tuple[int, int] | None,
+                success_window: tuple[int, int] | None = None) -> dict:
     out = stage2_diagnostics(log)
     if recovery_window is not None:
         start, end = recovery_window
         out[f"S2 recovery {start:,}-{end:,}"] = recovery_share(log, start, end)
+    if success_window is not None:
+        start, end = success_window
+        out[f"train success {start:,}-{end:,}"] = success_share(log, start, end)
     return out
+
+
+def success_share(log: pd.DataFrame, start: int, end: int) -> float:
+    """Mean of ``success_rate`` (the goal rate of the last 100 training episodes at each
+    row) over the log rows of either stage with ``start <= env_step < end``: how often the
+    training episodes reached the goal in that stretch, a number the trainer has without
+    held-out scenes. A mean over the rows the log holds (every update in a study's run,
+    every 50th in a shipped log), so the two layouts differ in the last digits. NaN
+    without rows there (a run that has not got that far)."""
+    rows = log[(log.env_step >= start) & (log.env_step < end)].success_rate.dropna()
+    return round(float(rows.mean()), 3) if len(rows) else float("nan")
 
 
 def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
@@ -562,6 +583,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--recovery-window", type=parse_window, default=None, metavar="START:END",
                     help="with --summary: add the certificate guard's recovery share over "
                     "the Stage-2 log rows with START <= env step < END")
+    ap.add_argument("--success-window", type=parse_window, default=None, metavar="START:END",
+                    help="with --summary: add the mean training success over the log rows "
+                    "with START <= env step < END (e.g. 450000:600000, the last 150k of a "
+                    "600k Stage 1)")
     ap.add_argument("--blocks", nargs="+", type=Path, default=None, metavar="RUN",
                     help="print each run's log.csv in env-step blocks from Stage 2's start "
                     "(the mean of --columns per block) and exit")
@@ -603,8 +628,10 @@ def main(argv: list[str] | None = None) -> None:
                                  "distance": [f"{d:.2f}" for d in t.distance]})
             print(f"{run}\n\n" + _markdown(rows) + "\n")
         return
-    if args.recovery_window is not None and args.summary is None:
-        ap.error("--recovery-window needs --summary")
+    for flag, value in (("--recovery-window", args.recovery_window),
+                        ("--success-window", args.success_window)):
+        if value is not None and args.summary is None:
+            ap.error(f"{flag} needs --summary")
     if args.blocks is not None:
         cols = [c.strip() for c in args.columns.split(",") if c.strip()]
         for run in args.blocks:
@@ -623,7 +650,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{k}: {v}")
         return
     if args.summary is not None:
-        print(_markdown(summary_table(args.summary, args.recovery_window)))
+        print(_markdown(summary_table(args.summary, args.recovery_window,
+                                      args.success_window)))
         return
     table = _recipe_table(args.recipe)
     envs = args.envs or sorted({e for e, _ in table}) or [""]

@@ -241,6 +241,10 @@ def test_summary_of_runs_outside_the_shipped_folder(tmp_path):
     assert t[["wall min", "env steps/s", "updates/s"]].isna().all(axis=None)
     assert t["cert end S2"].iloc[0] == shipped_row["cert end S2"]
     assert "S2 anneal start" not in t  # a run without stage2_anneal_gate
+    from learners.reproduce import read_log, success_share
+    w = summary_table(tmp_path / "policies", success_window=(0, 100_000))
+    assert w["train success 0-100,000"].iloc[0] == success_share(
+        read_log(run / "log.csv"), 0, 100_000)
     gated = tmp_path / "policies" / "v2" / "cac"
     shutil.copytree(run, gated)
     (gated / "summary.json").write_text(json.dumps({**s, "stage2_anneal_start": 123_456}))
@@ -301,6 +305,20 @@ def test_recovery_share_over_an_env_step_window():
     for bad in ("800000", "1000:800", "a:b", "-1:5"):
         with pytest.raises(argparse.ArgumentTypeError, match="START:END"):
             parse_window(bad)
+
+
+def test_success_share_over_an_env_step_window_of_either_stage(capsys):
+    from learners.reproduce import main, success_share
+
+    log = pd.DataFrame({"stage": ["stage1"] * 4 + ["stage2"] * 2,
+                        "env_step": [100, 200, 300, 400, 500, 600],
+                        "success_rate": [0.0, 0.1, 0.2, 0.3, 0.9, 0.9]})
+    assert success_share(log, 200, 400) == 0.15        # 200, 300: Stage-1 rows count
+    assert success_share(log, 350, 550) == 0.6         # 400 (Stage 1) and 500 (Stage 2)
+    assert np.isnan(success_share(log, 700, 900))      # a run that has not got that far
+    with pytest.raises(SystemExit):
+        main(["--success-window", "450000:600000"])     # only with --summary
+    assert "--success-window needs --summary" in capsys.readouterr().err
 
 
 def test_block_table_counts_blocks_from_stage2s_start(tmp_path, capsys):
