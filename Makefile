@@ -174,6 +174,7 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_gamma_solo_fast results/auv_gamma_pair_fresh --variant '^seed \d+(, alone)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_seeds_52_55_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_p2_test.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_p2_test
+	$(VPY) -m studies.seeds results/auv_gamma_solo_fast results/auv_gamma_pair_fresh results/auv_gamma_p2_test --variant '^seed \d+(, alone)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_seeds_51_56_runs
 	$(VPY) -m studies.seeds results/auv_gamma_stage1_long results/auv_gamma_fresh results/auv_gamma_solo_epyc results/auv_gamma_epyc results/auv_gamma_solo_epyc2 results/auv_gamma_solo_epyc3 results/auv_gamma_prospect_solo results/auv_gamma_prospect results/auv_gamma_solo_fast results/auv_gamma_pair_fresh results/auv_gamma_p2_test --variant '^seed \d+(, alone, 2 update threads|, alone)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_all_24_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_unrestricted_seeds.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_unrestricted_seeds
