@@ -380,6 +380,15 @@ def diagnostics(log: pd.DataFrame, recovery_window: tuple[int, int] | None,
     return out
 
 
+def _window_mean(log: pd.DataFrame, column: str, start: int, end: int, digits: int) -> float:
+    """Mean of ``column`` over the rows of ``log`` with ``start <= env_step < end`` (its
+    NaNs left out), rounded; NaN without the column or without values there."""
+    if column not in log:
+        return float("nan")
+    values = log[(log.env_step >= start) & (log.env_step < end)][column].dropna()
+    return round(float(values.mean()), digits) if len(values) else float("nan")
+
+
 def success_share(log: pd.DataFrame, start: int, end: int) -> float:
     """Mean of ``success_rate`` (the goal rate of the last 100 training episodes at each
     row) over the log rows of either stage with ``start <= env_step < end``: how often the
@@ -387,8 +396,7 @@ def success_share(log: pd.DataFrame, start: int, end: int) -> float:
     held-out scenes. A mean over the rows the log holds (every update in a study's run,
     every 50th in a shipped log), so the two layouts differ in the last digits. NaN
     without rows there (a run that has not got that far)."""
-    rows = log[(log.env_step >= start) & (log.env_step < end)].success_rate.dropna()
-    return round(float(rows.mean()), 3) if len(rows) else float("nan")
+    return _window_mean(log, "success_rate", start, end, 3)
 
 
 def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
@@ -396,11 +404,7 @@ def recovery_share(log: pd.DataFrame, start: int, end: int) -> float:
     env_step < end``: how often the certificate guard ascended J1 alone in that stretch of
     training. NaN for a run without a guard or without Stage-2 rows there (e.g. a run still
     training)."""
-    if "recovery" not in log:
-        return float("nan")
-    rows = log[(log.stage == "stage2") & (log.env_step >= start) & (log.env_step < end)]
-    flags = rows.recovery.dropna()
-    return round(float(flags.mean()), 2) if len(flags) else float("nan")
+    return _window_mean(log[log.stage == "stage2"], "recovery", start, end, 2)
 
 
 def stage2_first_step(log: pd.DataFrame) -> int | None:
