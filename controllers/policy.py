@@ -10,7 +10,9 @@ normalised action space; with ``action_noise = sigma > 0`` it returns
 ``tanh(W_{L-1} x + b_{L-1} + sigma * n)`` instead, ``n`` standard normal from a generator
 that :meth:`PolicyController.reset` seeds (``seed`` given: every episode draws the same
 noise on every run), a fixed-width stand-in for the actor's Gaussian, which
-``policy.npz`` does not store. Construction checks that the environment's observation and
+``policy.npz`` does not store. A policy trained with a floor on its actions (metadata
+``action_low``, ``learners.config.TrainConfig.action_low``) returns ``max(action,
+action_low)``, as it acted in training. Construction checks that the environment's observation and
 action spaces (shape and bounds) match the ones the policy was trained on, and raises a
 ``ValueError`` naming the mismatch otherwise. The environment id is not required to
 match (a policy may be evaluated on a variant of its training environment); it is in
@@ -101,6 +103,11 @@ class PolicyController:
             )
         self._act_fn = _ACTIVATIONS[self.metadata["activation"]]
         self._shape = tuple(env.action_space.shape)
+        low = self.metadata.get("action_low")
+        self.action_low = None if low is None else np.asarray(low, np.float32)
+        if self.action_low is not None and self.action_low.size != int(np.prod(self._shape)):
+            raise ValueError(f"{self.path}: action_low has {self.action_low.size} floors, the "
+                             f"action space has shape {self._shape}")
 
     def reset(self, seed: int | None = None) -> None:
         """Seed the action noise (``action_noise > 0``); the policy is otherwise stateless."""
@@ -116,6 +123,8 @@ class PolicyController:
                     x = x + np.float32(self.action_noise) * self._rng.standard_normal(
                         x.shape).astype(np.float32)
                 x = np.tanh(x)
+                if self.action_low is not None:
+                    x = np.maximum(x, self.action_low)
             else:
                 x = self._act_fn(x)
         return x.reshape(self._shape)

@@ -213,6 +213,8 @@ def export_policy(trainer: Trainer, path: str | Path, command: str | None = None
     }
     if actor is not None:
         meta["actor_ema"] = float(t.cfg.actor_ema)
+    if t.cfg.action_low is not None:
+        meta["action_low"] = [float(x) for x in t.cfg.action_low]
     tmp = path.with_name(path.name + ".tmp.npz")
     np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
     tmp.replace(path)

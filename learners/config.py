@@ -102,6 +102,17 @@ class TrainConfig:
     """Hidden layer widths of the tanh-Gaussian actor (the paper: 2 x 256)."""
     critic_hidden: tuple[int, ...] = (256, 256, 256)
     """Hidden layer widths of each twin critic (the paper: 3 x 256)."""
+    action_low: tuple[float, ...] | None = None
+    """Per-dimension floor of the actions the policy sends to the environment, in the
+    normalised action space (None: none, the full ``[-1, 1]^k``). A policy action ``a`` is
+    applied as ``max(a, action_low)``; the replay keeps ``a`` itself, so the critics learn
+    ``Q(s, a)`` of the policy's own actions, flat below the floor, and the actor's gradient
+    through them is exact. Every deployment path applies the same floor: ``policy.npz``
+    records it (``controllers.policy``), and the stochastic actor and the certificate filter
+    of ``learners.deploy`` read it from the checkpoint's config. On AUV2D, ``[0.0, -1.0]``
+    is forward-only thrust: the vehicle still brakes by its drag and turns on the spot, and
+    cannot back into what its forward sonar does not see (docs/auv2d_experiments.md,
+    "Forward-only thrust")."""
     actor_lr: float = 3e-4
     """Adam step size of the actor in single-stage training and in Stage 1."""
     critic_lr: float = 3e-4
@@ -337,6 +348,16 @@ class TrainConfig:
                 and all(isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in v)
             ):
                 fail(name, "must be a non-empty tuple of positive integers")
+        if isinstance(self.action_low, list):  # a TOML array or JSON list
+            object.__setattr__(self, "action_low", tuple(self.action_low))
+        if self.action_low is not None and not (
+                isinstance(self.action_low, tuple) and self.action_low
+                and all(isinstance(x, int | float) and not isinstance(x, bool)
+                        and -1.0 <= x < 1.0 for x in self.action_low)):
+            fail("action_low", "must be None or a non-empty tuple of floors in [-1, 1), one "
+                 "per action dimension (normalised actions; -1 leaves a dimension free)")
+        if self.action_low is not None:
+            object.__setattr__(self, "action_low", tuple(float(x) for x in self.action_low))
         for name in ("actor_lr", "critic_lr", "alpha_lr", "stage2_lr", "init_alpha", "rmsprop_eps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
@@ -462,6 +483,8 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         d["actor_hidden"] = list(self.actor_hidden)
         d["critic_hidden"] = list(self.critic_hidden)
+        if self.action_low is not None:
+            d["action_low"] = list(self.action_low)
         return d
 
     @classmethod
@@ -471,7 +494,7 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s) {unknown}")
         d = dict(d)
-        for name in ("actor_hidden", "critic_hidden"):
-            if name in d:
+        for name in ("actor_hidden", "critic_hidden", "action_low"):
+            if d.get(name) is not None:
                 d[name] = tuple(d[name])
         return cls(**d)

@@ -99,6 +99,12 @@ def _load(env, checkpoint: str | Path):
     return learners.load_critic(checkpoint, env)
 
 
+def _action_low(critic) -> np.ndarray | None:
+    """The run's ``TrainConfig.action_low`` as an array (None: no floor)."""
+    low = critic.config.action_low
+    return None if low is None else np.asarray(low, np.float32)
+
+
 class StochasticPolicy:
     """The trained *stochastic* actor ``a ~ pi(.|s)`` of a ``checkpoint.pt``.
 
@@ -109,16 +115,20 @@ class StochasticPolicy:
     """
 
     def __init__(self, env, checkpoint: str | Path) -> None:
-        self.actor = NumpyActor(_load(env, checkpoint).actor)
+        critic = _load(env, checkpoint)
+        self.actor = NumpyActor(critic.actor)
         self.act_dim = self.actor.act_dim
+        self.action_low = _action_low(critic)
         self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int | None = None) -> None:
         self._rng = np.random.default_rng(0 if seed is None else int(seed))
 
     def act(self, obs, info) -> np.ndarray:
-        """``tanh(mu(s) + sigma(s) * noise)``, as ``learners.networks.Actor.sample``."""
-        return self.actor.sample(obs, self._rng.standard_normal(self.act_dim)).astype(np.float32)
+        """``tanh(mu(s) + sigma(s) * noise)``, as ``learners.networks.Actor.sample``, floored
+        at the run's ``action_low`` where it has one (as in training)."""
+        a = self.actor.sample(obs, self._rng.standard_normal(self.act_dim)).astype(np.float32)
+        return a if self.action_low is None else np.maximum(a, self.action_low)
 
 
 class CertifiedAction(NamedTuple):
@@ -165,6 +175,7 @@ class CertificateFilter:
                              f"actor_ema")
         self.actor = NumpyActor(critic.actor)
         self.critic = NumpySafetyCritic(critic)
+        self.action_low = _action_low(critic)
         self.threshold, self.samples, self.margin = float(threshold), int(samples), float(margin)
         self._rng = np.random.default_rng(0)
         self.last_result: CertifiedAction | None = None
@@ -173,11 +184,17 @@ class CertificateFilter:
         self._rng = np.random.default_rng(0 if seed is None else int(seed))
         self.last_result = None
 
+    def _floor(self, a: np.ndarray) -> np.ndarray:
+        """The action the policy applies: ``a`` floored at the run's ``action_low``. The
+        certificates are of the actor's own actions, as the critic was trained on them."""
+        return a if self.action_low is None else np.maximum(a, self.action_low)
+
     def act(self, obs, info) -> np.ndarray:
         mu, std = self.actor.heads(obs)
         a0 = np.tanh(mu).astype(np.float32)
         c0 = float(self.critic.certificates(obs, a0[None])[0])
         if c0 >= self.threshold:
+            a0 = self._floor(a0)
             self.last_result = CertifiedAction(a0, "passthrough", c0, c0, False)
             return a0
         noise = self._rng.standard_normal((self.samples, self.actor.act_dim))
@@ -186,6 +203,6 @@ class CertificateFilter:
         best = int(np.argmax(c))
         if c[best] - c[0] <= self.margin:
             best = 0
-        a = cand[best]
+        a = self._floor(cand[best])
         self.last_result = CertifiedAction(a, "solved", float(c[best]), c0, best != 0)
         return a

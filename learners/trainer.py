@@ -164,6 +164,11 @@ class Trainer:
         if not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0)):
             raise ValueError("the trainer needs normalised actions in [-1, 1]^k")
         self.obs_dim, self.act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+        if cfg.action_low is not None and len(cfg.action_low) != self.act_dim:
+            raise ValueError(f"TrainConfig.action_low has {len(cfg.action_low)} floors; "
+                             f"{cfg.env_id}'s actions have {self.act_dim} dimensions")
+        self.action_low = (None if cfg.action_low is None
+                           else np.asarray(cfg.action_low, np.float32))
         self.alpha0, self.beta0 = float(env.alpha0), float(env.beta0)
 
         self.actor = Actor(self.obs_dim, self.act_dim, cfg.actor_hidden, self.gen)
@@ -258,7 +263,8 @@ class Trainer:
             act = act.astype(np.float32)
         else:
             act = self.policy_action(obs)
-        next_obs, _, terminated, truncated, info = self.env.step(act)
+        applied = act if self.action_low is None else np.maximum(act, self.action_low)
+        next_obs, _, terminated, truncated, info = self.env.step(applied)
         terminated, truncated = np.asarray(terminated, bool), np.asarray(truncated, bool)
         done = terminated | truncated
         outcome = np.asarray(info["outcome"])
@@ -328,6 +334,8 @@ class Trainer:
             done = False
             while not done:
                 act = np.clip(np.asarray(ctrl.act(obs, info), np.float32), -1.0, 1.0)
+                if self.action_low is not None:  # the demonstrator obeys the policy's floor
+                    act = np.maximum(act, self.action_low)
                 next_obs, _, terminated, truncated, info = env.step(act)
                 collision = bool(terminated and info["outcome"] == "collision")
                 goal = bool(terminated and info["outcome"] == "success")

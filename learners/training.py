@@ -121,6 +121,16 @@ def _parse_widths(s: str) -> tuple[int, ...]:
             f"expected comma-separated integer widths such as 128,128; got {s!r}") from None
 
 
+def _parse_floats(s: str) -> tuple[float, ...]:
+    """Numbers as ``0,-1`` (also ``[0, -1]`` or ``(0, -1)``)."""
+    body = s.strip().removeprefix("[").removesuffix("]").removeprefix("(").removesuffix(")")
+    try:
+        return tuple(float(x) for x in body.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers such as 0,-1; got {s!r}") from None
+
+
 def _parser_for(tp: Any):
     origin = typing.get_origin(tp)
     if tp is bool:
@@ -136,7 +146,7 @@ def _parser_for(tp: Any):
     if tp in (int, float, str):
         return tp
     if origin is tuple:
-        return _parse_widths
+        return _parse_floats if typing.get_args(tp)[0] is float else _parse_widths
     if origin is dict:
         return json.loads
     if origin in (typing.Union, types.UnionType):
