@@ -311,8 +311,10 @@ def run_study(study: Study, out: str | Path | None = None, *, backend: str = "lo
         rows = consolidate(study, journal.records)
         other = len(journal.records) - len(rows)
         if other:
-            log(f"{journal.path}: {other} rows of other runs or seeds (an earlier version of "
-                f"the study) are kept in the journal but left out of episodes.csv")
+            log(f"{journal.path}: {other} rows of other runs or seeds (variants that "
+                f"--variant left out, or an earlier version of the study) are kept in the "
+                f"journal but left out of episodes.csv and the tables; run the study "
+                f"without --variant to tabulate every variant")
     with atomic_write(out / "episodes.csv") as f:
         rows.to_csv(f, index=False)
     if tasks:

@@ -149,7 +149,10 @@ def main(name: str, doc: str, config: Path, argv: list[str] | None = None,
     ap.add_argument("--train-missing", action="store_true",
                     help="train the learned policies a variant lacks (study [train] budget)")
     ap.add_argument("--variant", action="append", default=[], metavar="NAME",
-                    help="train and evaluate only this variant (repeatable; default: all)")
+                    help="train and evaluate only this variant (repeatable; default: all). "
+                         "episodes.csv and the tables then hold these variants only; the "
+                         "journal keeps every episode, and a run without --variant "
+                         "tabulates them all, running nothing twice")
     add_backend_args(ap)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
