@@ -179,6 +179,9 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_unrestricted_seeds.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_unrestricted_seeds
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_goal_only_seeds.toml --train-missing --workers 2
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_gamma_forward
+	$(VPY) -m studies.seeds results/auv_gamma_forward --variant '^seed \d+$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_gate.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_gamma_stage1_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_s2_warmup.toml --train-missing --workers 1
