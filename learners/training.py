@@ -111,24 +111,23 @@ def _field_type(f: dataclasses.Field) -> Any:
     return hints[f.name]
 
 
-def _parse_widths(s: str) -> tuple[int, ...]:
-    """Layer widths as ``128,128`` (also ``[128, 128]`` or ``(128, 128)``)."""
-    body = s.strip().removeprefix("[").removesuffix("]").removeprefix("(").removesuffix(")")
-    try:
-        return tuple(int(x) for x in body.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integer widths such as 128,128; got {s!r}") from None
+def _tuple_parser(kind: type, what: str):
+    """A parser of comma-separated ``kind`` values, as ``128,128`` (also ``[128, 128]`` or
+    ``(128, 128)``); ``what`` names them in the error (``integer widths such as 128,128``)."""
+
+    def parse(s: str) -> tuple:
+        body = s.strip().removeprefix("[").removesuffix("]").removeprefix("(").removesuffix(")")
+        try:
+            return tuple(kind(x) for x in body.split(",") if x.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected comma-separated {what}; got {s!r}") from None
+
+    return parse
 
 
-def _parse_floats(s: str) -> tuple[float, ...]:
-    """Numbers as ``0,-1`` (also ``[0, -1]`` or ``(0, -1)``)."""
-    body = s.strip().removeprefix("[").removesuffix("]").removeprefix("(").removesuffix(")")
-    try:
-        return tuple(float(x) for x in body.split(",") if x.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated numbers such as 0,-1; got {s!r}") from None
+_parse_widths = _tuple_parser(int, "integer widths such as 128,128")
+_parse_floats = _tuple_parser(float, "numbers such as 0,-1")
 
 
 def _parser_for(tp: Any):
