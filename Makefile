@@ -182,6 +182,11 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_forward
 	$(VPY) -m studies.seeds results/auv_gamma_forward --variant '^seed \d+$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_runs
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_more.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_gamma_forward_more
+	$(VPY) -m studies.seeds results/auv_gamma_forward results/auv_gamma_forward_more --variant '^seed \d+$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_10_runs
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_unrestricted.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_gamma_forward_unrestricted
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_gate.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_gamma_stage1_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_s2_warmup.toml --train-missing --workers 1
