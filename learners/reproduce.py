@@ -192,8 +192,11 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
     ``policy.npz`` (when both have one: not a run still training) and of the snapshots both
     hold.
 
-    Returns the rows compared, the first update at which they part (None: none), and the
-    numbers of policy files compared and of those whose arrays are all equal."""
+    Returns the rows compared, the first update at which they part (None: none), each
+    log column that parts with the first update at which it does, earliest first (a
+    statistic only one method logs, such as CAC's ``cert_policy`` beside `unrestricted`,
+    parts from the first update while the training itself does not), and the numbers of
+    policy files compared and of those whose arrays are all equal."""
     from controllers.policy import load_policy
 
     a, b = Path(a), Path(b)
@@ -201,7 +204,10 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
     shared = la.index.intersection(lb.index)
     cols = [c for c in la.columns if c in lb.columns]
     xa, xb = la.loc[shared, cols], lb.loc[shared, cols]
-    same = ((xa == xb) | (xa.isna() & xb.isna())).all(axis=1)
+    equal_cells = (xa == xb) | (xa.isna() & xb.isna())
+    same = equal_cells.all(axis=1)
+    parted = {c: int(equal_cells.index[~equal_cells[c].values][0])
+              for c in cols if not equal_cells[c].all()}
     snaps = sorted(p.relative_to(a) for p in (a / "snapshots").glob("policy_*.npz"))
     final = [Path("policy.npz")] if (a / "policy.npz").exists() and (b / "policy.npz").exists() \
         else []  # a run still training has none yet
@@ -215,6 +221,8 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
         for wa, wb in ((arrays(a / f), arrays(b / f)) for f in files))
     return {"log rows compared": len(shared),
             "first differing update": None if same.all() else same.index[~same.values][0],
+            "columns that part (first update)": dict(sorted(parted.items(),
+                                                            key=lambda kv: kv[1])),
             "policy files compared": len(files), "policy files equal": equal}
 
 

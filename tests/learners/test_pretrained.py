@@ -379,6 +379,7 @@ def test_compare_runs_finds_where_two_runs_part(tiny_run, tmp_path):
     shipped_like = install(tiny_run, NAV, "cac", dest_root=tmp_path / "shipped")  # 1 row in 50
     same = compare_runs(tiny_run, shipped_like)
     assert same["first differing update"] is None
+    assert same["columns that part (first update)"] == {}
     assert same["log rows compared"] == len(pd.read_csv(shipped_like / "log.csv"))
     assert same["policy files compared"] == same["policy files equal"] == 1
     other = tmp_path / "other"
@@ -392,6 +393,7 @@ def test_compare_runs_finds_where_two_runs_part(tiny_run, tmp_path):
     np.savez(other / "policy.npz", **arrays)
     parted = compare_runs(tiny_run, other)
     assert parted["first differing update"] == 3 and parted["policy files equal"] == 0
+    assert parted["columns that part (first update)"] == {"q1_loss": 3}
     (other / "policy.npz").unlink()  # a run still training: only the files both hold
     fewer = compare_runs(tiny_run, other)["policy files compared"]
     assert fewer == parted["policy files compared"] - 1
