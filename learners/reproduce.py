@@ -205,9 +205,8 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
     cols = [c for c in la.columns if c in lb.columns]
     xa, xb = la.loc[shared, cols], lb.loc[shared, cols]
     equal_cells = (xa == xb) | (xa.isna() & xb.isna())
-    same = equal_cells.all(axis=1)
-    parted = {c: int(equal_cells.index[~equal_cells[c].values][0])
-              for c in cols if not equal_cells[c].all()}
+    parted = sorted((int(equal_cells.index[~equal_cells[c].values][0]), c)
+                    for c in cols if not equal_cells[c].all())
     snaps = sorted(p.relative_to(a) for p in (a / "snapshots").glob("policy_*.npz"))
     final = [Path("policy.npz")] if (a / "policy.npz").exists() and (b / "policy.npz").exists() \
         else []  # a run still training has none yet
@@ -220,9 +219,8 @@ def compare_runs(a: str | Path, b: str | Path) -> dict[str, Any]:
         len(wa) == len(wb) and all(np.array_equal(x, y) for x, y in zip(wa, wb, strict=True))
         for wa, wb in ((arrays(a / f), arrays(b / f)) for f in files))
     return {"log rows compared": len(shared),
-            "first differing update": None if same.all() else same.index[~same.values][0],
-            "columns that part (first update)": dict(sorted(parted.items(),
-                                                            key=lambda kv: kv[1])),
+            "first differing update": parted[0][0] if parted else None,
+            "columns that part (first update)": {c: u for u, c in parted},
             "policy files compared": len(files), "policy files equal": equal}
 
 
