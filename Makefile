@@ -187,6 +187,8 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_gamma_forward results/auv_gamma_forward_more --variant '^seed \d+$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_10_runs
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_unrestricted.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_forward_unrestricted
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_baselines.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_gamma_forward_baselines
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_gate.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_gamma_stage1_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_s2_warmup.toml --train-missing --workers 1
@@ -216,6 +218,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_long.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_fresh.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
+	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_forward.toml --workers 2
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
 	$(MAKE) critic-swap actor-swap rng-swap replay-swap stage2-demos
