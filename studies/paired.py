@@ -1,7 +1,7 @@
 """Two methods of one study on the same scenes: the per-run change, paired scene by scene.
 
-    python -m studies.paired STUDY_DIR --base cac --other cac+cert [--variant REGEX]
-                             [--out DIR] [--boot 10000] [--seed 0]
+    python -m studies.paired STUDY_DIR [STUDY_DIR ...] --base cac --other cac+cert
+                             [--variant REGEX] [--out DIR] [--boot 10000] [--seed 0]
 
 A study that evaluates two methods on every variant (each variant one training run, e.g.
 ``auv_cert.toml``: CAC with and without a filter) runs both on the same seeded scenes, so
@@ -18,8 +18,15 @@ scenes), so when the variants are training runs the spread between runs widens i
 much as the scenes do. (When they are settings of one policy,
 e.g. ``auv_cert_shift.toml``'s currents, the interval is over those settings.)
 
+Several study directories are read as one: two methods trained by different studies (e.g.
+CAC in ``auv_gamma_forward`` and ``goal_only`` in ``auv_gamma_forward_baselines``) pair on
+the variants and scene seeds the studies share. A pair counts only when it is the same
+scene: where both rows carry ``shortest_path`` (a function of the scene alone) they must
+agree, so studies that drew different scenes under one seed (other env options) fail
+with a message instead of pairing unlike scenes.
+
 Writes ``paired.csv`` (one row per variant), ``paired_summary.csv`` and ``paired.md`` to
-``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>``).
+``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>`` of the first directory).
 """
 
 from __future__ import annotations
@@ -45,46 +52,77 @@ class PairedError(ValueError):
     """Bad input to the paired comparison; the message says what to pass instead."""
 
 
-def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFrame:
-    """One row per (env, variant, scene) evaluated by both methods: ``base_<outcome>`` and
-    ``other_<outcome>`` indicators (1 or 0) for each outcome of :data:`OUTCOMES`."""
+def _read_episodes(study_dir) -> pd.DataFrame:
     path = Path(study_dir) / "episodes.csv"
     if not path.is_file():
         raise PairedError(f"{path} does not exist: pass a study's output directory (one "
                           f"holding episodes.csv), e.g. results/auv_cert")
-    try:
-        pattern = re.compile(variant)
-    except re.error as e:
-        raise PairedError(f"--variant {variant!r} is not a regular expression: {e}") from None
     rows = pd.read_csv(path)
     missing = {"env", "method", "variant", "seed", "outcome"} - set(rows.columns)
     if missing:
         raise PairedError(f"{path} lacks the columns {sorted(missing)}: is it a study's "
                           f"episodes.csv?")
-    if base == other:
-        raise PairedError(f"--base and --other are both {base!r}: name two methods")
     rows["variant"] = rows["variant"].fillna("").astype(str)
     if "repeat" not in rows:
         rows["repeat"] = 0
+    rows["study_dir"] = str(study_dir)
+    return rows
+
+
+def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFrame:
+    """One row per (env, variant, scene) evaluated by both methods: ``base_<outcome>`` and
+    ``other_<outcome>`` indicators (1 or 0) for each outcome of :data:`OUTCOMES`.
+
+    ``study_dir`` is one study's output directory or a list of them, read as one."""
+    dirs = [study_dir] if isinstance(study_dir, str | Path) else list(study_dir)
+    if not dirs:
+        raise PairedError("no study directory given: pass at least one (e.g. results/auv_cert)")
+    where = dirs[0] if len(dirs) == 1 else " + ".join(str(d) for d in dirs)
+    try:
+        pattern = re.compile(variant)
+    except re.error as e:
+        raise PairedError(f"--variant {variant!r} is not a regular expression: {e}") from None
+    if base == other:
+        raise PairedError(f"--base and --other are both {base!r}: name two methods")
+    rows = pd.concat([_read_episodes(d) for d in dirs], ignore_index=True)
     methods = sorted(set(rows["method"]))
     for m in (base, other):
         if m not in methods:
-            raise PairedError(f"{path} has no rows of method {m!r}; its methods: {methods}")
+            raise PairedError(f"{where} has no rows of method {m!r}; its methods: {methods}")
     rows = rows[rows["variant"].map(lambda v: pattern.search(v) is not None)]
     sides = []
     for side, m in (("base", base), ("other", other)):
         r = rows[rows["method"] == m]
-        if r.duplicated(KEY).any():
-            raise PairedError(f"{path}: method {m!r} has a scene twice in one variant")
+        dup = r.duplicated(KEY, keep=False)
+        if dup.any():
+            first = r[dup].iloc[0]
+            in_dirs = sorted(set(r[dup]["study_dir"]))
+            raise PairedError(
+                f"{where}: method {m!r} has scene {first['seed']} of variant "
+                f"{first['variant']!r} twice" + (
+                    f", in {in_dirs}: pass only one study that evaluates {m!r} on that "
+                    f"variant" if len(in_dirs) > 1 else " in one variant"))
         cols = {f"{side}_{o}": (r["outcome"] == o).astype(int) for o in OUTCOMES}
-        for c in ("steps", "interventions"):
+        for c in ("steps", "interventions", "shortest_path"):
             if c in r:
                 cols[f"{side}_{c}"] = r[c]
         sides.append(pd.concat([r[KEY], pd.DataFrame(cols, index=r.index)], axis=1))
     pairs = sides[0].merge(sides[1], on=KEY, how="inner")
     if pairs.empty:
-        raise PairedError(f"no scene of {path} was evaluated by both {base!r} and {other!r}"
+        raise PairedError(f"no scene of {where} was evaluated by both {base!r} and {other!r}"
                           + (f" in a variant matching {variant!r}" if variant else ""))
+    if {"base_shortest_path", "other_shortest_path"} <= set(pairs.columns):
+        a, b = pairs["base_shortest_path"], pairs["other_shortest_path"]
+        unlike = a.notna() & b.notna() & ~np.isclose(a, b, rtol=1e-9, atol=1e-9)
+        if unlike.any():
+            r = pairs[unlike].iloc[0]
+            raise PairedError(
+                f"{where}: scene {r['seed']} of variant {r['variant']!r} is not the same "
+                f"scene for {base!r} and {other!r} (shortest path {r['base_shortest_path']:.4g}"
+                f" m against {r['other_shortest_path']:.4g} m; {int(unlike.sum())} pairs "
+                f"differ): the studies drew their scenes with different env options; pair "
+                f"only studies evaluated on the same scenes")
+        pairs = pairs.drop(columns=["base_shortest_path", "other_shortest_path"])
     return pairs
 
 
@@ -184,13 +222,15 @@ def to_markdown(table: pd.DataFrame, summary: pd.DataFrame, base: str, other: st
 def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     ap = argparse.ArgumentParser(prog="python -m studies.paired", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("study_dir", metavar="STUDY_DIR", help="a study's output directory")
+    ap.add_argument("study_dir", metavar="STUDY_DIR", nargs="+",
+                    help="a study's output directory; several are read as one")
     ap.add_argument("--base", required=True, help="the reference method (e.g. cac)")
     ap.add_argument("--other", required=True, help="the method compared to it (e.g. cac+cert)")
     ap.add_argument("--variant", default="",
                     help="regular expression on variant names (default: every variant)")
     ap.add_argument("--out", default=None,
-                    help="output directory (default STUDY_DIR/paired_<base>_vs_<other>)")
+                    help="output directory (default STUDY_DIR/paired_<base>_vs_<other> of "
+                         "the first STUDY_DIR)")
     ap.add_argument("--boot", type=int, default=10000, help="bootstrap replicates")
     ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     args = ap.parse_args(argv)
@@ -204,7 +244,7 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     summary = summarize_pairs(pairs, table, args.boot, args.seed)
     text = to_markdown(table, summary, args.base, args.other)
     print(text, end="")
-    out = Path(args.out) if args.out else Path(args.study_dir) / (
+    out = Path(args.out) if args.out else Path(args.study_dir[0]) / (
         f"paired_{args.base}_vs_{args.other}".replace("+", "_"))
     out.mkdir(parents=True, exist_ok=True)
     for name, df in (("paired.csv", table), ("paired_summary.csv", summary)):

@@ -96,3 +96,45 @@ def test_main_writes_its_files(tmp_path, capsys):
     assert "cac+cert against cac" in capsys.readouterr().out
     with pytest.raises(SystemExit, match=r"studies\.paired: .*no rows of method 'x'"):
         paired.main([str(d), "--base", "cac", "--other", "x"])
+
+
+def _write_rows(d, rows):
+    d.mkdir(parents=True, exist_ok=True)
+    pd.DataFrame(rows).to_csv(d / "episodes.csv", index=False)
+    return d
+
+
+def _rows(method, variant, outcomes, shortest=None):
+    return [{"env": ENV, "method": method, "variant": variant, "seed": 100 + i, "repeat": 0,
+             "outcome": o, **({} if shortest is None else {"shortest_path": shortest[i]})}
+            for i, o in enumerate(outcomes)]
+
+
+def test_two_study_directories_pair_on_shared_variants_and_scenes(tmp_path, capsys):
+    a = _write_rows(tmp_path / "a", _rows("cac", "seed 1", [S, S, C], [10.0, 12.0, 9.0])
+                    + _rows("cac", "seed 2", [S]))
+    b = _write_rows(tmp_path / "b", _rows("goal_only", "seed 1", [C, S, C],
+                                          [10.0, 12.0, 9.0]))
+    pairs = paired.load_pairs([a, b], "cac", "goal_only")
+    assert len(pairs) == 3 and set(pairs["variant"]) == {"seed 1"}
+    assert "base_shortest_path" not in pairs  # used for the check, not carried on
+    r = paired.pair_table(pairs).iloc[0]
+    assert (r["base_collision"], r["other_collision"]) == (1 / 3, 2 / 3)
+    assert (r["fixed_collision"], r["broken_collision"]) == (0, 1)
+    paired.main([str(a), str(b), "--base", "cac", "--other", "goal_only", "--boot", "200"])
+    assert (a / "paired_cac_vs_goal_only" / "paired.md").is_file()  # the first directory's
+    assert "goal_only against cac" in capsys.readouterr().out
+
+
+def test_unlike_scenes_or_a_run_in_two_studies_fail_with_what_to_pass(tmp_path):
+    a = _write_rows(tmp_path / "a", _rows("cac", "seed 1", [S, S], [10.0, 12.0]))
+    b = _write_rows(tmp_path / "b", _rows("goal_only", "seed 1", [S, S], [10.0, 7.5]))
+    with pytest.raises(paired.PairedError, match=r"scene 101 of variant 'seed 1' is not the "
+                                                  r"same scene.*1 pairs differ"):
+        paired.load_pairs([a, b], "cac", "goal_only")
+    c = _write_rows(tmp_path / "c", _rows("cac", "seed 1", [S, C]))
+    with pytest.raises(paired.PairedError, match=r"'cac' has scene 100 of variant 'seed 1' "
+                                                  r"twice, in \[.*\]: pass only one study"):
+        paired.load_pairs([a, b, c], "cac", "goal_only")
+    with pytest.raises(paired.PairedError, match="no study directory"):
+        paired.load_pairs([], "cac", "goal_only")
