@@ -191,6 +191,9 @@ results: $(STAMP)
 	$(VPY) -m studies.collisions results/auv_gamma_forward_baselines
 	for m in goal_only balanced; do $(VPY) -m studies.paired results/auv_gamma_forward results/auv_gamma_forward_baselines --base cac --other $$m --variant '^seed 5[78]$$' --out results/auv_gamma_forward_baselines/paired_cac_vs_$$m; done
 	$(VPY) -m studies.paired results/auv_gamma_forward results/auv_gamma_forward_unrestricted --base cac --other unrestricted --variant '^seed 5[78]$$' --out results/auv_gamma_forward_unrestricted/paired_cac_vs_unrestricted
+	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_balanced_more.toml --train-missing --workers 2
+	$(VPY) -m studies.collisions results/auv_gamma_forward_balanced_more
+	$(VPY) -m studies.paired results/auv_gamma_forward results/auv_gamma_forward_baselines results/auv_gamma_forward_balanced_more --base cac --other balanced --variant '^seed (57|58|59|60)$$' --out results/auv_gamma_forward_balanced_more/paired_cac_vs_balanced
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_stage1_gate.toml --train-missing --workers 1
 	$(VPY) -m studies.collisions results/auv_gamma_stage1_gate
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_s2_warmup.toml --train-missing --workers 1
