@@ -1,4 +1,4 @@
-"""Two methods of one study on the same scenes: the per-run change, paired scene by scene.
+"""Two methods on the same scenes: the per-run change, paired scene by scene.
 
     python -m studies.paired STUDY_DIR [STUDY_DIR ...] --base cac --other cac+cert
                              [--variant REGEX] [--out DIR] [--boot 10000] [--seed 0]
