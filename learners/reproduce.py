@@ -23,6 +23,8 @@ and ``learners/pretrained/<env>/NAME/<method>/``:
         --recovery-window 800000:1000000                # + the guard's recovery share there
     python -m learners.reproduce --summary results/auv_gamma_p2_test/policies \
         --success-window 450000:600000                  # + training success there (P2)
+    python -m learners.reproduce --summary results/auv_gamma_forward_seeds72/policies \
+        --saturation                                    # + whether Stage 2's actor saturated
     python -m learners.reproduce --blocks RUN_DIR --block-size 10000 --max-block 20 \
         --columns collision_rate,success_rate  # a log in env-step blocks from Stage 2's start
     python -m learners.reproduce --snapshot-steps RUN_DIR  # how far the actor moved per snapshot
@@ -311,7 +313,8 @@ def _round(x: float, digits: int | None) -> float:
 
 def summary_table(root: Path = PRETRAINED_DIR,
                   recovery_window: tuple[int, int] | None = None,
-                  success_window: tuple[int, int] | None = None) -> pd.DataFrame:
+                  success_window: tuple[int, int] | None = None,
+                  saturation: bool = False) -> pd.DataFrame:
     """Training cost and final training-window rates of every run under ``root``.
 
     A run is a directory holding ``summary.json``, ``config.json`` and ``log.csv`` (the
@@ -321,7 +324,8 @@ def summary_table(root: Path = PRETRAINED_DIR,
     Stage-2 log rows with ``start <= env_step < end`` (:func:`recovery_share`);
     ``success_window`` the mean training success over the log rows of either stage in its
     window (:func:`success_share`; over Stage 1's last 150k env steps, the prospect
-    studies' P2). Runs with
+    studies' P2). ``saturation`` adds whether Stage 2's actor saturated
+    (:func:`saturation_diagnostics`). Runs with
     ``stage2_anneal_gate`` add ``S2 anneal start``, the env step their anneal started at;
     runs with ``stage1_gate`` add ``S1 env steps`` and ``S1 gate rate``, where their Stage 1
     ended and the gate's success rate then.
@@ -347,7 +351,8 @@ def summary_table(root: Path = PRETRAINED_DIR,
                      "env steps/s": _round(s.get("env_steps_per_s", float("nan")), None),
                      "updates/s": _round(s.get("overall_updates_per_s", float("nan")), 1),
                      "train success": s["success_rate"], "train collision": s["collision_rate"],
-                     **diagnostics(read_log(d / "log.csv"), recovery_window, success_window),
+                     **diagnostics(read_log(d / "log.csv"), recovery_window, success_window,
+                                   saturation),
                      # TrainConfig.stage2_anneal_gate runs: where the anneal started
                      **({"S2 anneal start": s["stage2_anneal_start"]}
                         if "stage2_anneal_start" in s else {}),
@@ -375,8 +380,11 @@ def summary_table(root: Path = PRETRAINED_DIR,
 
 
 def diagnostics(log: pd.DataFrame, recovery_window: tuple[int, int] | None,
-                success_window: tuple[int, int] | None = None) -> dict:
+                success_window: tuple[int, int] | None = None,
+                saturation: bool = False) -> dict:
     out = stage2_diagnostics(log)
+    if saturation:
+        out.update(saturation_diagnostics(log))
     if recovery_window is not None:
         start, end = recovery_window
         out[f"S2 recovery {start:,}-{end:,}"] = recovery_share(log, start, end)
@@ -573,6 +581,28 @@ def stage2_diagnostics(log: pd.DataFrame, window: int = 1_000) -> dict[str, floa
     return out
 
 
+SATURATION_BLOCK = 10_000
+
+
+def saturation_diagnostics(log: pd.DataFrame, block: int = SATURATION_BLOCK) -> dict[str, float]:
+    """Whether Stage 2's actor saturated, from a per-update log: the lowest median logged
+    policy entropy over Stage 2's ``block``-env-step blocks (``S2 entropy min``) and the
+    largest temperature of Stage 2 (``S2 alpha max``).
+
+    A recovery step of the certificate guard (``recovery_step = "j1"``) ascends J1 alone,
+    with no entropy term; in a long spell of recovery the pre-tanh means can grow without
+    bound, the entropy plunges to minus tens or hundreds and the temperature, which that
+    step ignores, climbs by orders of magnitude (docs/auv2d_experiments.md, "Stage 1's
+    update as the recovery step" and "Fresh seeds 72-77"); read them against runs of the
+    same recipe that did not saturate. NaN for single-stage methods."""
+    s2 = log[log.stage == "stage2"]
+    if s2.empty:
+        return {"S2 entropy min": float("nan"), "S2 alpha max": float("nan")}
+    medians = s2.groupby(s2.env_step // block)["entropy"].median()
+    return {"S2 entropy min": round(float(medians.min()), 1),
+            "S2 alpha max": float(f"{s2.alpha.max():.3g}")}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", action="append", dest="envs",
@@ -597,6 +627,10 @@ def main(argv: list[str] | None = None) -> None:
                     help="with --summary: add the mean training success over the log rows "
                     "with START <= env step < END (e.g. 450000:600000, the last 150k of a "
                     "600k Stage 1)")
+    ap.add_argument("--saturation", action="store_true",
+                    help="with --summary: add the lowest median policy entropy over Stage "
+                    f"2's {SATURATION_BLOCK:,}-env-step blocks and Stage 2's largest "
+                    "temperature (whether the actor saturated)")
     ap.add_argument("--blocks", nargs="+", type=Path, default=None, metavar="RUN",
                     help="print each run's log.csv in env-step blocks from Stage 2's start "
                     "(the mean of --columns per block) and exit")
@@ -639,7 +673,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{run}\n\n" + _markdown(rows) + "\n")
         return
     for flag, value in (("--recovery-window", args.recovery_window),
-                        ("--success-window", args.success_window)):
+                        ("--success-window", args.success_window),
+                        ("--saturation", args.saturation or None)):
         if value is not None and args.summary is None:
             ap.error(f"{flag} needs --summary")
     if args.blocks is not None:
@@ -661,7 +696,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.summary is not None:
         print(_markdown(summary_table(args.summary, args.recovery_window,
-                                      args.success_window)))
+                                      args.success_window, args.saturation)))
         return
     table = _recipe_table(args.recipe)
     envs = args.envs or sorted({e for e, _ in table}) or [""]

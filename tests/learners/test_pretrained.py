@@ -292,6 +292,25 @@ def test_stage2_diagnostics_read_the_log():
     assert np.isnan(stage2_diagnostics(s1)["cert end S2"])
 
 
+def test_saturation_diagnostics_flag_an_actor_that_saturated(capsys):
+    from learners.reproduce import main, saturation_diagnostics
+
+    # Stage 1, then two 10k-env-step blocks of Stage 2: a sound one and one whose entropy
+    # plunged while the temperature climbed (the J1 recovery step's saturation)
+    log = pd.DataFrame({"update": range(6),
+                        "env_step": [0, 5_000, 10_000, 15_000, 20_000, 25_000],
+                        "stage": ["stage1"] * 2 + ["stage2"] * 4,
+                        "entropy": [1.0, -1.0, -2.0, -1.5, -150.0, -170.0],
+                        "alpha": [0.2, 0.02, 0.02, 0.03, 45.0, 123456.0]})
+    assert saturation_diagnostics(log) == {"S2 entropy min": -160.0, "S2 alpha max": 123000.0}
+    # a block that holds every Stage-2 row: the median of all four
+    assert saturation_diagnostics(log, block=100_000)["S2 entropy min"] == -76.0
+    assert all(np.isnan(v) for v in saturation_diagnostics(log[log.stage == "stage1"]).values())
+    with pytest.raises(SystemExit):
+        main(["--saturation"])
+    assert "--saturation needs --summary" in capsys.readouterr().err
+
+
 def test_recovery_share_over_an_env_step_window():
     from learners.reproduce import parse_window, recovery_share
 
