@@ -156,7 +156,11 @@ class TrainConfig:
     unrestricted task step in the RMSprop metric (no entropy term). ``"stage1"``: take
     Stage 1's update instead, Adam (its state kept from Stage 1, ``actor_lr``) on Stage 1's
     objective ``alpha log pi - min Q1`` on the certificate's minibatch, so the entropy term
-    keeps the policy from saturating while it recovers."""
+    keeps the policy from saturating while it recovers. ``"j1_entropy"``: the ``"j1"`` step
+    (the RMSprop metric, the task step's length) along the gradient of Stage 1's objective,
+    ``E[min Q1 - alpha log pi]`` on the certificate's minibatch, with the temperature that
+    keeps adapting to the target entropy: the entropy term of ``"stage1"`` without its
+    optimiser and step size."""
     cert_tail: float | None = None
     """Guard statistic: None (batch mean) or q in (0, 1) (mean of the lowest share q).
 
@@ -385,9 +389,9 @@ class TrainConfig:
                 and 0.0 < self.cert_tail < 1.0 and self.cert_tolerance is not None):
             fail("cert_tail", "must be None or a fraction in (0, 1), and needs cert_tolerance "
                  "(it changes the statistic the certificate guard watches)")
-        if self.recovery_step not in ("j1", "stage1"):
-            fail("recovery_step", "must be 'j1' (ascend J1 alone) or 'stage1' (Stage 1's "
-                 "update)")
+        if self.recovery_step not in ("j1", "j1_entropy", "stage1"):
+            fail("recovery_step", "must be 'j1' (ascend J1 alone), 'j1_entropy' (ascend "
+                 "J1 + alpha H, the same step) or 'stage1' (Stage 1's update)")
         if self.recovery_step != "j1" and self.cert_tolerance is None \
                 and self.collision_guard is None:
             fail("recovery_step", "only acts with a guard: set cert_tolerance or "

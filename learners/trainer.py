@@ -38,8 +38,10 @@ Actor:
   With ``cert_recent = w``, ``g1`` (and the guards' statistic) is taken on a second
   minibatch drawn from the ``w`` most recent transitions instead of the update's one.
   With a guard (``cert_tolerance``, ``collision_guard``) the update may instead be a
-  recovery step: ``P g1`` at the task step's length (``recovery_step = "j1"``) or Stage 1's
-  Adam step on ``alpha log pi - min Q1`` (``"stage1"``).
+  recovery step: ``P g1`` at the task step's length (``recovery_step = "j1"``), the same
+  step along the gradient of ``J1 + alpha H = E[min Q1 - alpha log pi]`` on the
+  certificate's minibatch (``"j1_entropy"``), or Stage 1's Adam step on
+  ``alpha log pi - min Q1`` (``"stage1"``).
 
 The environment is any batched env with the ``safenav.make_vec`` interface (same-step
 autoreset, ``info`` arrays ``r1, r2, r_dense, l, outcome, final_obs``, ``alpha0``,
@@ -665,6 +667,10 @@ class Trainer:
         if recovery and cfg.recovery_step == "stage1":
             stage1_grads = torch.autograd.grad((self.alpha * logp1 - v1).mean(),
                                                self.actor_params, retain_graph=True)
+        soft_g1 = None  # recovery_step = "j1_entropy": the gradient of J1 + alpha H
+        if recovery and cfg.recovery_step == "j1_entropy":
+            soft_g1 = flat_grad((v1 - self.alpha * logp1).mean(), self.actor_params,
+                                retain_graph=True).numpy()
         # Two backward passes over the shared actor graph: concurrent ones must both keep it.
         shared = self._pool is not None
         g1, g2 = self._both(
@@ -682,9 +688,9 @@ class Trainer:
             precond = 1.0 / (np.sqrt(v_hat) + cfg.rmsprop_eps)
         if recovery:
             step = None  # recovery_step = "stage1": Stage 1's Adam step, applied below
-            if stage1_grads is None:  # ascend J1 alone, as long as an unrestricted task step
+            if stage1_grads is None:  # ascend J1 (+ alpha H), as long as an unrestricted task step
                 s = np.ones_like(g2) if precond is None else np.sqrt(precond)
-                h1 = s * g1
+                h1 = s * (g1 if soft_g1 is None else soft_g1)
                 step = s * h1 * (norm(s * g2) / max(norm(h1), 1e-300))
             active, status, ratio = False, "recovery", math.nan
         elif cfg.method == "cac":

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
+from torch.nn.utils import parameters_to_vector
 
 import learners
 from learners.config import TrainConfig
@@ -795,6 +796,41 @@ def test_recovery_step_stage1_takes_stage1s_update_on_the_certificate_batch():
         TrainConfig(env_id=ENV, method="cac", recovery_step="stage1")  # no guard
     with pytest.raises(ValueError, match="recovery_step"):
         TrainConfig(env_id=ENV, method="cac", cert_tolerance=0.05, recovery_step="adam")
+
+
+def test_recovery_step_j1_entropy_is_the_j1_step_with_stage1s_entropy_term():
+    """recovery_step = "j1_entropy": the J1 recovery step (same metric, same length) along
+    the gradient of J1 + alpha H. With the temperature near zero it is the J1 step; with a
+    large one it raises the batch's entropy, which the J1 step (no entropy term) lowers."""
+    import copy
+
+    def recovery_move(recovery_step, log_alpha):
+        tr = _trainer(cert_tolerance=0.05, cert_ema_updates=1, recovery_step=recovery_step,
+                      stage2_lr=1e-3)
+        tr.phase_index = 1
+        with torch.no_grad():
+            tr.log_alpha.fill_(log_alpha)
+        t = _batch(tr, 64)
+        tr.cert_ref = 10.0  # far above any certificate: recovery
+        before = copy.deepcopy(tr.actor)
+        row = tr._stage2_actor(t)
+        assert row["recovery"] == 1 and row["restricted_status"] == "recovery"
+        noise = torch.randn(64, tr.act_dim, generator=torch.Generator().manual_seed(3),
+                            dtype=torch.float64)
+        with torch.no_grad():
+            h = [-net.sample(t["obs"], noise)[1].mean().item() for net in (before, tr.actor)]
+        delta = (parameters_to_vector(tr.actor.parameters())
+                 - parameters_to_vector(before.parameters())).detach()
+        return delta, h[1] - h[0]
+
+    d_j1, _ = recovery_move("j1", -30.0)
+    d_soft, _ = recovery_move("j1_entropy", -30.0)
+    assert d_soft.norm() > 0 and torch.allclose(d_soft, d_j1, rtol=1e-5, atol=1e-9)
+    _, dh_j1 = recovery_move("j1", 5.0)
+    d_soft, dh_soft = recovery_move("j1_entropy", 5.0)
+    assert not torch.allclose(d_soft, d_j1) and dh_soft > 0 and dh_soft > dh_j1
+    with pytest.raises(ValueError, match="recovery_step"):
+        TrainConfig(env_id=ENV, method="cac", recovery_step="j1_entropy")  # no guard
 
 
 def test_recovery_step_stage1_trains_with_cert_recent(monkeypatch):
