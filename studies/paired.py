@@ -25,6 +25,12 @@ scene: where both rows carry ``shortest_path`` (a function of the scene alone) t
 agree, so studies that drew different scenes under one seed (other env options) fail
 with a message instead of pairing unlike scenes.
 
+With ``--other-suffix SUFFIX`` the other side is a variant, not a method: the rows of
+``--other`` in the variant named ``<name><SUFFIX>`` pair with ``--base``'s rows in the
+variant ``<name>`` (e.g. ``seed 57`` of ``auv_gamma_forward`` against ``seed 57,
+j1_entropy`` of ``auv_recovery_entropy``: one training seed rerun with one option
+changed), and the two may name the same method; ``--variant`` matches ``<name>``.
+
 Writes ``paired.csv`` (one row per variant), ``paired_summary.csv`` and ``paired.md`` to
 ``--out`` (default ``STUDY_DIR/paired_<base>_vs_<other>`` of the first directory).
 """
@@ -69,11 +75,14 @@ def _read_episodes(study_dir) -> pd.DataFrame:
     return rows
 
 
-def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFrame:
+def load_pairs(study_dir, base: str, other: str, variant: str = "",
+               other_suffix: str = "") -> pd.DataFrame:
     """One row per (env, variant, scene) evaluated by both methods: ``base_<outcome>`` and
     ``other_<outcome>`` indicators (1 or 0) for each outcome of :data:`OUTCOMES`.
 
-    ``study_dir`` is one study's output directory or a list of them, read as one."""
+    ``study_dir`` is one study's output directory or a list of them, read as one. With
+    ``other_suffix`` the other side is ``other``'s rows in the variants named ``<name>`` +
+    ``other_suffix``, paired with ``base``'s in ``<name>`` (module docstring)."""
     dirs = [study_dir] if isinstance(study_dir, str | Path) else list(study_dir)
     if not dirs:
         raise PairedError("no study directory given: pass at least one (e.g. results/auv_cert)")
@@ -82,17 +91,29 @@ def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFr
         pattern = re.compile(variant)
     except re.error as e:
         raise PairedError(f"--variant {variant!r} is not a regular expression: {e}") from None
-    if base == other:
-        raise PairedError(f"--base and --other are both {base!r}: name two methods")
+    if base == other and not other_suffix:
+        raise PairedError(f"--base and --other are both {base!r}: name two methods, or "
+                          f"pass --other-suffix to pair two variants of one method")
     rows = pd.concat([_read_episodes(d) for d in dirs], ignore_index=True)
     methods = sorted(set(rows["method"]))
     for m in (base, other):
         if m not in methods:
             raise PairedError(f"{where} has no rows of method {m!r}; its methods: {methods}")
-    rows = rows[rows["variant"].map(lambda v: pattern.search(v) is not None)]
     sides = []
     for side, m in (("base", base), ("other", other)):
         r = rows[rows["method"] == m]
+        if other_suffix:
+            suffixed = r["variant"].str.endswith(other_suffix)
+            if side == "base":
+                r = r[~suffixed]
+            elif not suffixed.any():
+                raise PairedError(f"{where}: no variant of method {m!r} ends with "
+                                  f"{other_suffix!r}; its variants: "
+                                  f"{sorted(set(r['variant']))}")
+            else:
+                r = r[suffixed].assign(
+                    variant=r.loc[suffixed, "variant"].str[:-len(other_suffix)])
+        r = r[r["variant"].map(lambda v: pattern.search(v) is not None)]
         dup = r.duplicated(KEY, keep=False)
         if dup.any():
             first = r[dup].iloc[0]
@@ -109,7 +130,8 @@ def load_pairs(study_dir, base: str, other: str, variant: str = "") -> pd.DataFr
         sides.append(pd.concat([r[KEY], pd.DataFrame(cols, index=r.index)], axis=1))
     pairs = sides[0].merge(sides[1], on=KEY, how="inner")
     if pairs.empty:
-        raise PairedError(f"no scene of {where} was evaluated by both {base!r} and {other!r}"
+        raise PairedError(f"no scene of {where} was evaluated by both {base!r} and "
+                          f"{other + other_suffix!r}"
                           + (f" in a variant matching {variant!r}" if variant else ""))
     if {"base_shortest_path", "other_shortest_path"} <= set(pairs.columns):
         a, b = pairs["base_shortest_path"], pairs["other_shortest_path"]
@@ -228,6 +250,9 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     ap.add_argument("--other", required=True, help="the method compared to it (e.g. cac+cert)")
     ap.add_argument("--variant", default="",
                     help="regular expression on variant names (default: every variant)")
+    ap.add_argument("--other-suffix", default="",
+                    help="pair --other's variant '<name><SUFFIX>' with --base's variant "
+                         "'<name>' (e.g. ', j1_entropy'): one method, an option changed")
     ap.add_argument("--out", default=None,
                     help="output directory (default STUDY_DIR/paired_<base>_vs_<other> of "
                          "the first STUDY_DIR)")
@@ -237,15 +262,17 @@ def main(argv: list[str] | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     if args.boot < 100:
         ap.error(f"--boot {args.boot}: use at least 100 replicates")
     try:
-        pairs = load_pairs(args.study_dir, args.base, args.other, args.variant)
+        pairs = load_pairs(args.study_dir, args.base, args.other, args.variant,
+                           args.other_suffix)
     except PairedError as e:
         sys.exit(f"studies.paired: {e}")
     table = pair_table(pairs)
     summary = summarize_pairs(pairs, table, args.boot, args.seed)
-    text = to_markdown(table, summary, args.base, args.other)
+    other = args.other + args.other_suffix
+    text = to_markdown(table, summary, args.base, other)
     print(text, end="")
-    out = Path(args.out) if args.out else Path(args.study_dir[0]) / (
-        f"paired_{args.base}_vs_{args.other}".replace("+", "_"))
+    out = Path(args.out) if args.out else Path(args.study_dir[0]) / re.sub(
+        r"[^A-Za-z0-9_.-]+", "_", f"paired_{args.base}_vs_{other}")
     out.mkdir(parents=True, exist_ok=True)
     for name, df in (("paired.csv", table), ("paired_summary.csv", summary)):
         with atomic_write(out / name) as f:

@@ -138,3 +138,30 @@ def test_unlike_scenes_or_a_run_in_two_studies_fail_with_what_to_pass(tmp_path):
         paired.load_pairs([a, b, c], "cac", "goal_only")
     with pytest.raises(paired.PairedError, match="no study directory"):
         paired.load_pairs([], "cac", "goal_only")
+
+
+def test_other_suffix_pairs_a_variant_rerun_with_one_option_changed(tmp_path, capsys):
+    """--other-suffix: the other side is `<name><suffix>` of one method (a seed rerun with
+    an option changed, in another study), paired with `<name>`; --variant matches `<name>`."""
+    a = _write_rows(tmp_path / "a", _rows("cac", "seed 1", [C, C, S], [10.0, 12.0, 9.0])
+                    + _rows("cac", "seed 2", [S, S], [3.0, 4.0]))
+    b = _write_rows(tmp_path / "b", _rows("cac", "seed 1, new", [S, C, S], [10.0, 12.0, 9.0])
+                    + _rows("cac", "seed 2, new", [C, S], [3.0, 4.0])
+                    + _rows("cac", "seed 2, other", [S, S], [3.0, 4.0]))
+    with pytest.raises(paired.PairedError, match="--other-suffix"):
+        paired.load_pairs([a, b], "cac", "cac")
+    pairs = paired.load_pairs([a, b], "cac", "cac", variant=r"^seed 1$", other_suffix=", new")
+    assert len(pairs) == 3 and set(pairs["variant"]) == {"seed 1"}
+    r = paired.pair_table(pairs).iloc[0]
+    assert (r["base_collision"], r["other_collision"]) == (2 / 3, 1 / 3)
+    assert (r["fixed_success"], r["broken_success"]) == (1, 0)
+    both = paired.pair_table(paired.load_pairs([a, b], "cac", "cac", other_suffix=", new"))
+    assert list(both["variant"]) == ["seed 1", "seed 2"]  # ", other" is neither side
+    assert both.set_index("variant").loc["seed 2", "other_collision"] == 0.5
+    with pytest.raises(paired.PairedError, match=r"no variant of method 'cac' ends with "
+                                                  r"', newer'; its variants"):
+        paired.load_pairs([a, b], "cac", "cac", other_suffix=", newer")
+    paired.main([str(a), str(b), "--base", "cac", "--other", "cac", "--other-suffix", ", new",
+                 "--boot", "200"])
+    assert (a / "paired_cac_vs_cac_new" / "paired.md").is_file()
+    assert "cac, new against cac" in capsys.readouterr().out
