@@ -37,12 +37,13 @@ bench: $(STAMP)
 
 # Retrain and reinstall every shipped policy (learners/pretrained/), two at a time: the
 # default recipes, then the named ones (learners.reproduce.NAMED_RECIPES); gamma997's CAC
-# alone, as its shipped run was trained and timed.
+# and forward_entropy's alone, as their shipped runs were trained and timed.
 reproduce: $(STAMP)
 	$(VPY) -m learners.reproduce
 	$(VPY) -m learners.reproduce --recipe paper
 	$(VPY) -m learners.reproduce --recipe gamma997 --methods cac --jobs 1
 	$(VPY) -m learners.reproduce --recipe gamma997 --methods unrestricted,goal_only,balanced,safety_only
+	$(VPY) -m learners.reproduce --recipe forward_entropy --jobs 1
 
 # The results of the README and docs/auv2d_experiments.md, command for command (each study
 # resumes if interrupted).
@@ -191,7 +192,7 @@ results: $(STAMP)
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_seeds72.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_forward_seeds72
 	$(VPY) -m studies.seeds results/auv_gamma_forward results/auv_gamma_forward_more results/auv_gamma_forward_solo results/auv_gamma_forward_seeds72 --variant '^seed \d+(, alone)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_57_on
-	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_entropy.toml --train-missing --workers 1 --variant 'seed 84, alone' --variant 'seed 89, alone'
+	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_entropy.toml --train-missing --workers 1 --variant 'seed 84, alone' --variant 'seed 89, alone' --variant 'seed 96, alone'
 	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_entropy.toml --train-missing --workers 2
 	$(VPY) -m studies.seeds results/auv_recovery_entropy --variant '^seed (7[89]|[89]\d), (j1_entropy|alone)$$' --success-target 0.9 --collision-target 0.05 --out results/auv_recovery_entropy_runs
 	$(VPY) -m studies.collisions results/auv_recovery_entropy

@@ -126,11 +126,23 @@ _GAMMA997_METHOD = {"cac": {**_DVL_ANNEALED_METHOD["cac"], "cert_tail": 0.1},
                     "unrestricted": _DVL_ANNEALED_METHOD["unrestricted"],
                     "safety_only": {"steps": 600_000}}
 
+# AUV2D with forward-only thrust and an entropy term in the tail guard's recovery step
+# (docs/auv2d_experiments.md, "An entropy term in the recovery step";
+# studies/configs/auv_recovery_entropy.toml): gamma997's CAC with the thrust floored at
+# zero (action_low) and recovery_step "j1_entropy". It met both AUV2D targets in 18 of 19
+# fresh training seeds (78-96; Wilson lower bound 75.4% over runs, above the plain
+# recipe's 75%: the shipping rule); the shipped run is seed 96, fixed before it trained
+# as the last of the count's runs alone on two update threads. CAC only: the baselines
+# of this thrust range are studies (auv_gamma_forward_baselines.toml), not shipped.
+_FORWARD_ENTROPY_CAC = {**_GAMMA997_BASE, **_GAMMA997_METHOD["cac"], "seed": 96,
+                        "action_low": (0.0, -1.0), "recovery_step": "j1_entropy"}
+
 NAMED_RECIPES: dict[str, dict[tuple[str, str], dict]] = {
     # AUV2D's default before the DVL-annealed recipe replaced it (2026-12-16); the studies
     # that analyse it name it (`[recipes] "safenav/AUV2D-v0" = "paper"` in studies/configs).
     "paper": {(_AUV, m): _PAPER[(_AUV, m)] for m in METHODS},
     "gamma997": {(_AUV, m): {**_GAMMA997_BASE, **_GAMMA997_METHOD.get(m, {})} for m in METHODS},
+    "forward_entropy": {(_AUV, "cac"): _FORWARD_ENTROPY_CAC},
 }
 """Recipes shipped beside the default ones, by name: (environment, method) -> TrainConfig
 fields; installed into ``learners/pretrained/<env>/<recipe>/<method>/`` and found with

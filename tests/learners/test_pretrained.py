@@ -15,7 +15,7 @@ import controllers
 import learners
 import safenav
 from learners.checkpoint import shipped, shipped_recipes
-from learners.reproduce import install, read_log, recipe, summary_table
+from learners.reproduce import NAMED_RECIPES, install, read_log, recipe, summary_table
 
 NAV = "safenav/Nav2D-v0"
 AUV = "safenav/AUV2D-v0"
@@ -142,7 +142,7 @@ def test_recipe_lookup_errors_name_what_exists():
     assert g["safety_only"]["steps"] == g["cac"]["stage1_fraction"] * g["cac"]["steps"]
     assert "cert_tolerance" not in g["unrestricted"] and g["unrestricted"]["stage2_lr_final"] == 0
     with pytest.raises(ValueError, match=r"no recipe named 'nope'; named recipes: "
-                       r"\['gamma997', 'paper'\]"):
+                       r"\['forward_entropy', 'gamma997', 'paper'\]"):
         recipe(AUV, "cac", "nope")
     with pytest.raises(ValueError, match=r"recipe 'paper' has no \(safenav/Nav2D-v0"):
         recipe(NAV, "cac", "paper")
@@ -157,6 +157,7 @@ def test_reproduce_trains_the_methods_a_recipe_covers_by_default(monkeypatch):
 
     assert covered_methods([AUV], "gamma997") == list(METHODS)
     assert covered_methods([AUV], "paper") == list(METHODS)
+    assert covered_methods([AUV], "forward_entropy") == ["cac"]
     assert covered_methods([NAV, AUV]) == list(METHODS)
     with pytest.raises(SystemExit):  # the recipe has no Nav2D policy: an error, no training
         main(["--recipe", "gamma997", "--env", NAV])
@@ -169,18 +170,20 @@ def test_reproduce_trains_the_methods_a_recipe_covers_by_default(monkeypatch):
         main(["--recipe", "one", "--env", NAV])
 
 
-def test_recipe_command_lines_parse_back_to_the_config():
+@pytest.mark.parametrize("name", [None, *NAMED_RECIPES])
+def test_recipe_command_lines_parse_back_to_the_config(name):
     """The command an installed README prints is one learners.train accepts, giving the
-    recipe's configuration."""
+    recipe's configuration (forward_entropy's: a negative number in --action-low)."""
     import shlex
 
     from learners.reproduce import cli_command
     from learners.training import build_parser
 
-    config = {"seed": 13, "steps": 1_600_000, **recipe(AUV, "cac")}
-    line = cli_command(AUV, "cac", config, recipe(AUV, "cac"))
+    fields = recipe(AUV, "cac", name)
+    config = {"seed": 13, "steps": 1_600_000, **fields}
+    line = cli_command(AUV, "cac", config, fields)
     args = build_parser().parse_args(shlex.split(line)[3:])
-    for key, value in recipe(AUV, "cac").items():
+    for key, value in fields.items():
         assert getattr(args, key) == value, key
 
 
@@ -218,7 +221,8 @@ def test_summary_lists_every_shipped_policy_with_its_cost():
     # grouped by environment, each environment's default recipe first
     keys = list(zip(t.env, t.recipe != "default", t.recipe, t.method, strict=True))
     assert keys == sorted(keys)
-    assert set(t.loc[t.env == "AUV2D-v0", "recipe"]) == {"default", "gamma997", "paper"}
+    assert set(t.loc[t.env == "AUV2D-v0", "recipe"]) == {"default", "forward_entropy",
+                                                          "gamma997", "paper"}
 
 
 def test_summary_of_runs_outside_the_shipped_folder(tmp_path):

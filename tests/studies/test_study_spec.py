@@ -93,7 +93,7 @@ def test_recipes_choose_the_shipped_weights_per_study_and_variant():
 
 @pytest.mark.parametrize(("extra", "message"), [
     ('[recipes]\n"safenav/AUV2D-v0" = "papr"', "no shipped recipe 'papr'; shipped for it: "
-                                               "['gamma997', 'paper']"),
+                                               "['forward_entropy', 'gamma997', 'paper']"),
     ('[recipes]\n"safenav/Moon-v0" = "paper"', "unknown environment 'safenav/Moon-v0'"),
     ('[recipes]\n"safenav/AUV2D-v0" = 3', "the recipe must be a name"),
     ('[recipes]\n"safenav/Nav2D-v0" = "paper"', "which is not in study.envs"),
