@@ -235,6 +235,7 @@ results: $(STAMP)
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_fresh.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma997_methods.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_gamma_forward.toml --workers 2
+	$(VPY) -m studies.calibration --config studies/configs/calibration_forward_entropy.toml --workers 2
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_gaps.toml
 	$(VPY) -m studies.calibration --config studies/configs/calibration_nav_dense.toml --workers 1
 	$(MAKE) critic-swap actor-swap rng-swap replay-swap stage2-demos
