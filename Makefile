@@ -194,7 +194,7 @@ results: $(STAMP)
 	$(VPY) -m studies.seeds results/auv_gamma_forward results/auv_gamma_forward_more results/auv_gamma_forward_solo results/auv_gamma_forward_seeds72 --variant '^seed \d+(, alone)?$$' --success-target 0.9 --collision-target 0.05 --out results/auv_gamma_forward_57_on
 	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_entropy.toml --train-missing --workers 1 --variant 'seed 84, alone' --variant 'seed 89, alone' --variant 'seed 96, alone'
 	$(VPY) -m studies.ablations --config studies/configs/auv_recovery_entropy.toml --train-missing --workers 2
-	$(VPY) -m studies.seeds results/auv_recovery_entropy --variant '^seed (7[89]|[89]\d), (j1_entropy|alone)$$' --success-target 0.9 --collision-target 0.05 --out results/auv_recovery_entropy_runs
+	$(VPY) -m studies.seeds results/auv_recovery_entropy --variant '^seed (7[89]|[89]\d|1\d\d), (j1_entropy|alone)$$' --success-target 0.9 --collision-target 0.05 --out results/auv_recovery_entropy_runs
 	$(VPY) -m studies.collisions results/auv_recovery_entropy
 	$(VPY) -m studies.ablations --config studies/configs/auv_gamma_forward_unrestricted.toml --train-missing --workers 2
 	$(VPY) -m studies.collisions results/auv_gamma_forward_unrestricted
