@@ -131,9 +131,10 @@ _GAMMA997_METHOD = {"cac": {**_DVL_ANNEALED_METHOD["cac"], "cert_tail": 0.1},
 # studies/configs/auv_recovery_entropy.toml): gamma997's CAC with the thrust floored at
 # zero (action_low) and recovery_step "j1_entropy". It met both AUV2D targets in 18 of 19
 # fresh training seeds (78-96; Wilson lower bound 75.4% over runs, above the plain
-# recipe's 75%: the shipping rule); the shipped run is seed 96, fixed before it trained
-# as the last of the count's runs alone on two update threads. CAC only: the baselines
-# of this thrust range are studies (auv_gamma_forward_baselines.toml), not shipped.
+# recipe's 75%: the shipping rule), and in 22 of 23 with the four runs after. The shipped
+# run is seed 96, chosen before it trained: the run of the deciding three trained alone
+# on two update threads. CAC only: the baselines of this thrust range are studies
+# (auv_gamma_forward_baselines.toml), not shipped.
 _FORWARD_ENTROPY_CAC = {**_GAMMA997_BASE, **_GAMMA997_METHOD["cac"], "seed": 96,
                         "action_low": (0.0, -1.0), "recovery_step": "j1_entropy"}
 
